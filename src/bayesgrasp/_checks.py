@@ -1,0 +1,55 @@
+"""Input validation shared by every module: clear errors on bad input.
+
+Each check raises ``ValueError`` (or ``TypeError`` for a wrong type) with a
+message that names the argument and says what was expected and what came.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+def check_tensor(value: object, name: str) -> torch.Tensor:
+    """Return ``value`` if it is a floating-point tensor, else raise TypeError."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
+    if not value.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor, got dtype {value.dtype}")
+    return value
+
+
+def check_finite(value: torch.Tensor, name: str) -> torch.Tensor:
+    """Raise ValueError if ``value`` holds NaN or infinite entries."""
+    if not bool(torch.isfinite(value).all()):
+        bad = int((~torch.isfinite(value)).sum())
+        raise ValueError(f"{name} holds {bad} non-finite value(s) (NaN or inf)")
+    return value
+
+
+def check_last_dim(value: torch.Tensor, size: int, name: str) -> torch.Tensor:
+    """Raise ValueError unless ``value.shape[-1] == size``."""
+    if value.dim() == 0 or value.shape[-1] != size:
+        raise ValueError(
+            f"{name} must have shape (..., {size}), got {tuple(value.shape)}"
+        )
+    return value
+
+
+def check_shape(value: torch.Tensor, shape: Sequence[int | None], name: str) -> torch.Tensor:
+    """Raise ValueError unless ``value`` matches ``shape`` (``None`` = any size)."""
+    ok = value.dim() == len(shape) and all(
+        s is None or s == v for s, v in zip(shape, value.shape)
+    )
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(value.shape)}")
+    return value
+
+
+def check_positive(value: float | torch.Tensor, name: str) -> None:
+    """Raise ValueError unless every entry of ``value`` is finite and > 0."""
+    t = torch.as_tensor(value)
+    if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")

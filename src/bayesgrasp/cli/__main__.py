@@ -1,0 +1,5 @@
+import sys
+
+from bayesgrasp.cli import main
+
+sys.exit(main())
