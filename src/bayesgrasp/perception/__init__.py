@@ -1,1 +1,96 @@
-"""bayesgrasp.perception."""
+"""bayesgrasp.perception: depth images -> point clouds, segments, TSDF grids and object boxes.
+
+Depth is z-depth in metres (float32), cameras are OpenCV pinholes with
+intrinsics ``K`` and extrinsics ``T_world_camera``; the world is the clutter
+benchmark's workspace frame (0.30 m cube, table top at z = 0.05).
+"""
+
+from bayesgrasp.perception.depth import (
+    Box,
+    Plane,
+    Sphere,
+    check_intrinsics,
+    check_transform,
+    depth_to_point_map,
+    depth_to_points,
+    look_at,
+    points_to_pixels,
+    raycast_depth,
+    valid_depth_mask,
+    validate_depth,
+)
+from bayesgrasp.perception.pointcloud import (
+    CROP_HIGH,
+    CROP_LOW,
+    N_POINTS,
+    TABLE_HEIGHT,
+    WORKSPACE_SIZE,
+    ObjectBox,
+    PlaneFit,
+    axis_aligned_box,
+    crop_box,
+    estimate_normals,
+    fit_plane_ransac,
+    min_area_rectangle,
+    object_box,
+    remove_plane,
+    remove_table,
+    resample_points,
+    voxel_downsample,
+)
+from bayesgrasp.perception.segmentation import (
+    Segmentation,
+    euclidean_clusters,
+    points_by_body,
+    segment_objects,
+)
+from bayesgrasp.perception.tsdf import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    TSDFVolume,
+    fuse_views,
+    object_box_from_tsdf,
+)
+
+__all__ = [
+    "CROP_HIGH",
+    "CROP_LOW",
+    "FREE",
+    "N_POINTS",
+    "OCCUPIED",
+    "TABLE_HEIGHT",
+    "UNKNOWN",
+    "WORKSPACE_SIZE",
+    "Box",
+    "ObjectBox",
+    "Plane",
+    "PlaneFit",
+    "Segmentation",
+    "Sphere",
+    "TSDFVolume",
+    "axis_aligned_box",
+    "check_intrinsics",
+    "check_transform",
+    "crop_box",
+    "depth_to_point_map",
+    "depth_to_points",
+    "estimate_normals",
+    "euclidean_clusters",
+    "fit_plane_ransac",
+    "fuse_views",
+    "look_at",
+    "min_area_rectangle",
+    "object_box",
+    "object_box_from_tsdf",
+    "points_by_body",
+    "points_to_pixels",
+    "raycast_depth",
+    "remove_plane",
+    "remove_table",
+    "resample_points",
+    "segment_objects",
+    "valid_depth_mask",
+    "validate_depth",
+    "voxel_downsample",
+]
