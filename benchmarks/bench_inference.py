@@ -142,7 +142,7 @@ def main() -> None:
     ap.add_argument("--problems", default="s1,s3,r3s3")
     ap.add_argument("--budget", choices=("reduced", "seed"), default="reduced")
     ap.add_argument("--repeats", type=int, default=1, help="toy repeats (seeds 0..R-1)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)

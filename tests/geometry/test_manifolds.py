@@ -366,3 +366,19 @@ def test_sphere_transport_solves_parallel_transport_ode(n):
         w = w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     y = S.expmap(x, u)
     torch.testing.assert_close(S.transp(x, y, v), w, atol=1e-8, rtol=0)
+
+
+def test_nested_product_checks_every_factor():
+    M = Product([R3S3(), Sphere(2)])
+    assert M.ambient_dim == 10 and M.dim == 8
+    x = M.random(3, generator=41, dtype=torch.float64)
+    M.check_point(x)
+    for col in (4, 8):  # the inner product's sphere, then the outer sphere
+        bad = x.clone()
+        bad[:, col] += 0.5
+        with pytest.raises(ValueError, match="unit sphere"):
+            M.check_point(bad)
+    with pytest.raises(ValueError, match="tangent"):
+        M.check_vector(x, x)
+    y = M.random(3, generator=42, dtype=torch.float64)
+    torch.testing.assert_close(M.expmap(x, M.logmap(x, y)), y)

@@ -19,6 +19,7 @@ from bayesgrasp.geometry.rotations import (
     quat_xyzw_rotate,
     quat_xyzw_to_matrix,
     quat_xyzw_to_top_down_angle,
+    quat_xyzw_to_top_down_s1,
     s1_to_angle,
     s1_to_top_down_quat_xyzw,
     top_down_angle_to_quat_xyzw,
@@ -137,6 +138,12 @@ def test_top_down_convention():
     torch.testing.assert_close(quat_xyzw_to_top_down_angle(q), a)
     torch.testing.assert_close(quat_xyzw_to_top_down_angle(-q), a)
     torch.testing.assert_close(s1_to_top_down_quat_xyzw(angle_to_s1(a)), q)
+    torch.testing.assert_close(quat_xyzw_to_top_down_s1(q), angle_to_s1(a))
+    # a grasp tilted by 0.1 rad is refused; the tolerance is adjustable
+    tilted = quat_xyzw_multiply(q, torch.tensor([math.sin(0.05), 0, 0, math.cos(0.05)], dtype=torch.float64))
+    with pytest.raises(ValueError, match="top-down"):
+        quat_xyzw_to_top_down_angle(tilted)
+    torch.testing.assert_close(quat_xyzw_to_top_down_angle(tilted, max_tilt=0.11), a, atol=0.11, rtol=0)
     with pytest.raises(ValueError, match="top-down"):
         quat_xyzw_to_top_down_angle(torch.tensor([0, 0, 0, 1.0]))
 

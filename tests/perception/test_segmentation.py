@@ -72,8 +72,8 @@ def test_segmentation_separates_two_boxes(route: str) -> None:
     if route == "known_table":
         seg = segment_objects(pts, table_height=0.05)
     else:
-        # Keep the table in the crop so that RANSAC has to find and remove it.
-        seg = segment_objects(pts, rng=0, crop=((0.0, 0.0, 0.0), (0.3, 0.3, 0.3)))
+        # The default crop starts above the table: RANSAC must still find the table, not a top face.
+        seg = segment_objects(pts, rng=0)
         assert seg.plane is not None and seg.plane.offset == pytest.approx(-0.05, abs=1e-3)
     assert len(seg.objects) == 2
     assert seg.labels.shape == (seg.points.shape[0],)

@@ -274,3 +274,88 @@ def test_bad_inputs_are_refused(panda_box) -> None:
         LiftConfig(approach_step=-0.001)
     with World() as other, pytest.raises(ValueError, match="different world"):
         lift_test(other, hand, T)
+
+
+def test_queries_see_current_poses_after_a_restore(panda_box) -> None:
+    world, hand, box = panda_box
+    T = top_down(*CENTRE, PANDA_Z)
+    # A simulated trial ends with restoreState, which leaves PyBullet's
+    # broad-phase boxes where the trial ended (box lifted, bodies moved apart):
+    # the closing-box query must still find the box on the table.
+    assert lift_test(world, hand, T, early_exit=False).label
+    assert hand.closing_box_occupied(T, [box]) == [box]
+    assert lift_test(world, hand, T).reason == "success"
+
+
+def test_world_changes_invalidate_the_saved_state(tmp_path: Path) -> None:
+    with World() as world:
+        urdf = box_urdf(tmp_path, (0.05, 0.05, 0.05))
+        a = world.load_urdf(urdf, (*CENTRE, TABLE_HEIGHT + 0.026))
+        b = world.load_urdf(urdf, (0.06, 0.06, TABLE_HEIGHT + 0.026))
+        world.settle()
+        hand = Gripper(world, PandaHand())
+        assert lift_test(world, hand, top_down(*CENTRE, PANDA_Z)).label
+        world.remove_body(a)
+        # The snapshot held body a: the next trial must save afresh, not restore it.
+        r = lift_test(world, hand, top_down(*CENTRE, PANDA_Z), early_exit=False)
+        assert r.reason == "closed_on_nothing"
+        assert lift_test(world, hand, top_down(0.06, 0.06, PANDA_Z)).object_id == b
+
+
+def _packed(seed: int):
+    from bayesgrasp.sim.objects import random_urdfs_train
+    from bayesgrasp.sim.scenes import generate_scene
+
+    world = World()
+    record = generate_scene("packed", seed, random_urdfs_train(), mode="eval", world=world)
+    return world, Gripper(world, PandaHand()), record
+
+
+def _on_object(world: World, rng: np.random.Generator) -> np.ndarray:
+    """Top-down, pads (grasp z = +0.04) at a random object's AABB centre, random yaw."""
+    body = world.bodies[int(rng.integers(len(world.bodies)))]
+    lo, hi = world.get_aabb(body)
+    c = 0.5 * (lo + hi)
+    return top_down(c[0], c[1], c[2] + 0.04, yaw=float(rng.uniform(0, 2 * math.pi)))
+
+
+def test_same_scene_seed_same_outcome_bit_exact() -> None:
+    w1, h1, rec = _packed(7)
+    w2, h2, _ = _packed(7)
+    try:
+        rng = np.random.default_rng(0)
+        grasps = [_on_object(w1, rng) for _ in range(4)]
+        key = lambda r: (r.label, r.reason, r.width, r.n_steps, r.object_id)  # noqa: E731
+        first = [key(lift_test(w1, h1, T, finger_force=rec.finger_torque, early_exit=False)) for T in grasps]
+        # Same scene rebuilt from the seed, grasps in reverse order (other trials before each).
+        again = [key(lift_test(w2, h2, T, finger_force=rec.finger_torque, early_exit=False)) for T in grasps[::-1]]
+        assert first == again[::-1]
+        assert any(k[0] for k in first) or any(k[1] == "contact_on_approach" for k in first)
+    finally:
+        w1.close()
+        w2.close()
+
+
+@pytest.mark.slow
+def test_early_exits_never_reject_a_positive_on_packed_scenes() -> None:
+    # Scenes and grasps not used to tune the early-exit constants (bench/tuning used seeds 100+).
+    rng = np.random.default_rng(2024)
+    checked = decided = positives = 0
+    for seed in (11, 12, 13):
+        world, hand, rec = _packed(seed)
+        try:
+            for k in range(40):
+                T = _on_object(world, rng)
+                if k % 2:
+                    T[:3, 3] += rng.normal(0.0, 0.01, size=3)
+                for abort in (True, False):
+                    fast = lift_test(world, hand, T, finger_force=rec.finger_torque, abort_on_contact=abort)
+                    full = lift_test(world, hand, T, finger_force=rec.finger_torque, abort_on_contact=abort,
+                                     early_exit=False)
+                    checked += 1
+                    decided += fast.early_exit
+                    positives += full.label
+                    assert fast.label == full.label, (seed, k, abort, fast, full)
+        finally:
+            world.close()
+    assert decided > 0.2 * checked and positives > 0.1 * checked

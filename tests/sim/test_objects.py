@@ -116,6 +116,17 @@ def test_urdf_folder_is_used_in_place(tmp_path, cache):
     assert s["cube"] is s[0]
 
 
+def test_meshes_referenced_by_a_urdf_are_not_objects(tmp_path, cache):
+    folder = tmp_path / "rnd"
+    (folder / "000").mkdir(parents=True)
+    src = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000"
+    for f in ("000.urdf", "000.obj"):
+        (folder / "000" / f).write_bytes((src / f).read_bytes())
+    (folder / "000" / "renamed.urdf").write_text((src / "000.urdf").read_text())
+    s = obj.ObjectSet.from_folder(folder)
+    assert s.names == ["000", "renamed"]  # the shared 000.obj got no URDF of its own
+
+
 def test_bad_folders_and_names(tmp_path):
     with pytest.raises(FileNotFoundError, match="path"):
         obj.ObjectSet.from_folder(tmp_path / "missing")

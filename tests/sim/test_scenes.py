@@ -167,3 +167,20 @@ def test_bad_arguments(test_set):
     d["version"] = 99
     with pytest.raises(ValueError, match="version"):
         SceneRecord.from_dict(d)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["packed", "pile"])
+def test_many_scenes_are_valid(test_set, kind):
+    placed = []
+    for seed in range(10):
+        for mode in ("eval", "train"):
+            rec = generate_scene(kind, seed, test_set, mode=mode)
+            assert len(rec.objects) <= rec.n_requested
+            assert all(_inside(o.pos) for o in rec.objects)
+            placed.append(len(rec.objects) / rec.n_requested)
+            with World() as w:
+                rec.build(w)
+                assert _max_penetration(w) < 2e-3
+    # Packed drops a colliding attempt, but 12 attempts fill most requests.
+    assert np.mean(placed) > 0.8

@@ -47,7 +47,9 @@ def _save_png(path: Path, rgb, depth, title: str) -> None:
     axes[0].imshow(rgb)
     axes[0].set_title("RGB")
     shown = np.where(depth > 0, depth, np.nan)
-    im = axes[1].imshow(shown, cmap="viridis")
+    # The far table dominates the range; stretch the colours over the near part.
+    lo, hi = (np.nanpercentile(shown, [1, 60]) if np.isfinite(shown).any() else (0.0, 1.0))
+    im = axes[1].imshow(shown, cmap="viridis", vmin=lo, vmax=hi)
     axes[1].set_title("depth (m)")
     fig.colorbar(im, ax=axes[1], fraction=0.046)
     for a in axes:

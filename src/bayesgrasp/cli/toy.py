@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=None, help="override the number of epochs")
     p.add_argument("--n-train", type=int, default=None, help="override the number of training pairs")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: on 2 shared cores, more threads were up to 7x "
+                   "slower for these small networks)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for result.json and coverage.png (default: nothing saved)")
     p.set_defaults(func=run)
@@ -41,7 +44,9 @@ def run(args: argparse.Namespace) -> int:
 
     from bayesgrasp.experiments.toy import ToyConfig, run_toy
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     problem = "r3s3" if args.product else f"s{args.sphere or 3}"
     config = {"seed": ToyConfig.seed_budget, "tiny": ToyConfig.tiny_budget}.get(
         args.budget, lambda pr: ToyConfig(problem=pr))(problem)
@@ -58,13 +63,15 @@ def run(args: argparse.Namespace) -> int:
     bars: dict[str, tqdm] = {}
 
     def progress(stage: str, info: dict) -> None:
+        if stage not in bars:
+            total = info["epochs"] if stage == "train" else info["steps"]
+            bars[stage] = tqdm(total=total, desc=stage, unit="epoch" if stage == "train" else "step")
+        bar = bars[stage]
         if stage == "train":
-            bar = bars.setdefault("train", tqdm(total=info["epochs"], desc="train", unit="epoch"))
             bar.update(1)
             bar.set_postfix(train=f"{info['train_loss']:.4f}",
                             val=f"{info['val_loss']:.4f}" if info["val_loss"] is not None else "-")
-        elif stage == "hmc":
-            bar = bars.setdefault("hmc", tqdm(total=info["steps"], desc="hmc", unit="step"))
+        else:
             bar.n = info["step"]
             bar.refresh()
 

@@ -1,1 +1,54 @@
-"""bayesgrasp.data."""
+"""bayesgrasp.data: seeded, sharded, resumable grasp datasets.
+
+- :mod:`~bayesgrasp.data.storage`: crash-safe HDF5 shards and the manifest;
+- :mod:`~bayesgrasp.data.proposals`: grasp proposals with exact densities;
+- :mod:`~bayesgrasp.data.generation`: scene -> observation -> labelled grasps, per shard;
+- :mod:`~bayesgrasp.data.parallel`: resumable runs, local processes or Ray;
+- :mod:`~bayesgrasp.data.dataset`: PyTorch datasets and a balanced sampler.
+
+Simulation modules are imported lazily (inside the functions that need them).
+"""
+
+from bayesgrasp.data.dataset import BalancedBatchSampler, GraspDataset, GraspView
+from bayesgrasp.data.generation import (
+    SHIPPED_CONFIGS,
+    ShardResult,
+    derive_seed,
+    generate_scene_data,
+    generate_shard,
+    load_config,
+    occupancy_labels,
+    reason_names,
+    shard_name,
+    write_generated_shard,
+)
+from bayesgrasp.data.parallel import BACKENDS, GenerationSummary, plan_shards, run_generation
+from bayesgrasp.data.proposals import (
+    GraspBatch,
+    MixtureProposal,
+    PosteriorProposal,
+    PriorProposal,
+    Proposal,
+    ProposalContext,
+    SurfaceNormalProposal,
+    TopDownProposal,
+    build_proposal,
+    uniform_prior,
+)
+from bayesgrasp.data.storage import (
+    CorruptShardError,
+    Manifest,
+    ShardRecord,
+    read_shard,
+    verify_shard,
+    write_shard,
+)
+
+__all__ = [
+    "BACKENDS", "SHIPPED_CONFIGS", "BalancedBatchSampler", "CorruptShardError", "GenerationSummary",
+    "GraspBatch", "GraspDataset", "GraspView", "Manifest", "MixtureProposal", "PosteriorProposal",
+    "PriorProposal", "Proposal", "ProposalContext", "ShardRecord", "ShardResult", "SurfaceNormalProposal",
+    "TopDownProposal", "build_proposal", "derive_seed", "generate_scene_data", "generate_shard",
+    "load_config", "occupancy_labels", "plan_shards", "read_shard", "reason_names", "run_generation",
+    "shard_name", "uniform_prior", "verify_shard", "write_generated_shard", "write_shard",
+]

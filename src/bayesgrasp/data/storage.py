@@ -206,6 +206,8 @@ class Manifest:
     shards: dict[str, ShardRecord] = field(default_factory=dict)
     version: str = __version__
     format: int = MANIFEST_FORMAT
+    #: Dataset-level statistics a writer may record (e.g. positive rate); not compared on resume.
+    summary: dict[str, Any] = field(default_factory=dict)
 
     FILENAME = "manifest.json"
 
@@ -231,7 +233,8 @@ class Manifest:
             raise ValueError(f"{folder} holds a dataset with another configuration "
                              f"(differs in: {', '.join(diff)}); use a new --out folder")
         shards = {k: ShardRecord(**v) for k, v in raw["shards"].items()}
-        return cls(config=raw["config"], shards=shards, version=raw["version"], format=raw["format"])
+        return cls(config=raw["config"], shards=shards, version=raw["version"], format=raw["format"],
+                   summary=raw.get("summary", {}))
 
     def finished(self, folder: str | Path, name: str, *, verify: bool = True) -> bool:
         """Is shard ``name`` recorded and (with ``verify``) intact on disk with the recorded checksum?"""
@@ -250,7 +253,7 @@ class Manifest:
         path = folder / self.FILENAME
         tmp = path.with_name(path.name + ".tmp")
         data = {"format": self.format, "version": self.version, "config": self.config,
-                "shards": {k: asdict(v) for k, v in sorted(self.shards.items())}}
+                "shards": {k: asdict(v) for k, v in sorted(self.shards.items())}, "summary": self.summary}
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())

@@ -261,8 +261,8 @@ class Sphere(Manifold):
         err = (torch.linalg.vector_norm(x.detach(), dim=-1) - 1.0).abs()
         if err.numel() and float(err.max()) > tol:
             raise ValueError(
-                f"{name} must lie on the unit sphere S^{self.n} (|{name}| = 1 within "
-                f"{tol:g}); largest | |{name}| - 1 | is {float(err.max()):.3g}"
+                f"{name} must lie on the unit sphere S^{self.n} (unit norm within {tol:g} "
+                f"for {x.dtype}); the largest deviation of the norm from 1 is {float(err.max()):.3g}"
             )
 
     def _check_tangent(self, x: torch.Tensor, u: torch.Tensor, name: str) -> None:
@@ -271,8 +271,8 @@ class Sphere(Manifold):
         err = (x * u).sum(-1).abs() / (1.0 + torch.linalg.vector_norm(u, dim=-1))
         if err.numel() and float(err.max()) > tol:
             raise ValueError(
-                f"{name} must be tangent to the sphere at x (<x, {name}> = 0); "
-                f"largest relative |<x, {name}>| is {float(err.max()):.3g}"
+                f"{name} must be tangent to the sphere at x (orthogonal to x within {tol:g}); "
+                f"the largest relative inner product with x is {float(err.max()):.3g}"
             )
 
     def projx(self, x: torch.Tensor) -> torch.Tensor:
@@ -299,6 +299,11 @@ class Sphere(Manifold):
         return s * y, s
 
     def logmap(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``atan2(sin t, cos t) / sin t * (y - <x, y> x)``; length ``dist(x, y)``.
+
+        Undefined at the cut locus y = -x of S^n (no unique geodesic); there it
+        returns a vector of (near) zero length rather than NaN.
+        """
         y, _ = self._nearer(x, y)
         c = (x * y).sum(-1, keepdim=True)
         w = y - c * x  # component of y orthogonal to x, |w| = sin(theta)
@@ -314,6 +319,7 @@ class Sphere(Manifold):
         return self.projx(x + u)
 
     def dist(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Great-circle angle ``(*,)`` in [0, pi] ([0, pi/2] with ``antipodal=True``)."""
         y, _ = self._nearer(x, y)
         # 2 atan2(|x - y|, |x + y|) is accurate at both small and large angles.
         return 2.0 * torch.atan2(
@@ -401,22 +407,15 @@ class Product(Manifold):
         shape = torch.broadcast_shapes(*(v.shape for v in vals))
         return torch.stack([v.expand(shape) for v in vals], dim=-1)
 
-    def check_point(self, x: torch.Tensor, name: str = "x") -> torch.Tensor:
-        check_tensor(x, name)
-        check_last_dim(x, self.ambient_dim, name)
-        check_finite(x, name)
+    def _check_on_manifold(self, x: torch.Tensor, name: str) -> None:
+        # shape and finiteness are checked once by check_point; only the factors'
+        # own constraints remain (this runs on every posterior evaluation)
         for i, (f, s) in enumerate(zip(self.factors, self.slices)):
-            f.check_point(x[..., s], f"{name}[..., {s.start}:{s.stop}] (factor {i}, {f.name})")
-        return x
+            f._check_on_manifold(x[..., s], f"{name}[..., {s.start}:{s.stop}] (factor {i}, {f.name})")
 
-    def check_vector(self, x: torch.Tensor, u: torch.Tensor, name: str = "u") -> torch.Tensor:
-        self.check_point(x, "x")
-        check_tensor(u, name)
-        check_last_dim(u, self.ambient_dim, name)
-        check_finite(u, name)
+    def _check_tangent(self, x: torch.Tensor, u: torch.Tensor, name: str) -> None:
         for i, (f, s) in enumerate(zip(self.factors, self.slices)):
-            f.check_vector(x[..., s], u[..., s], f"{name}[..., {s.start}:{s.stop}] (factor {i})")
-        return u
+            f._check_tangent(x[..., s], u[..., s], f"{name}[..., {s.start}:{s.stop}] (factor {i})")
 
     def projx(self, x: torch.Tensor) -> torch.Tensor:
         return self._map("projx", x)

@@ -39,6 +39,7 @@ __all__ = [
     "top_down_angle_to_quat_xyzw",
     "quat_xyzw_to_top_down_angle",
     "s1_to_top_down_quat_xyzw",
+    "quat_xyzw_to_top_down_s1",
 ]
 
 
@@ -245,3 +246,8 @@ def quat_xyzw_to_top_down_angle(
             f"({math.degrees(float(tilt.max())):.2f} deg)"
         )
     return torch.atan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def quat_xyzw_to_top_down_s1(quat_xyzw: torch.Tensor, *, max_tilt: float = 1e-3) -> torch.Tensor:
+    """S^1 point ``(cos a, sin a)`` ``(*, 2)`` of a top-down grasp quaternion ``(*, 4)``."""
+    return angle_to_s1(quat_xyzw_to_top_down_angle(quat_xyzw, max_tilt=max_tilt))

@@ -1,1 +1,31 @@
-"""bayesgrasp.inference."""
+"""bayesgrasp.inference: a posterior is a prior plus a ratio; MAP, HMC, SIR and
+the diagnostics all consume that one object.
+"""
+
+from bayesgrasp.inference.diagnostics import (
+    coverage_curve,
+    effective_sample_size,
+    expected_coverage,
+    hpd_ranks,
+    mmd,
+)
+from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
+from bayesgrasp.inference.map import MAPResult, best_of_prior, find_map
+from bayesgrasp.inference.posterior import Posterior
+from bayesgrasp.inference.sir import SIRResult, sampling_importance_resampling
+
+__all__ = [
+    "GeodesicHMC",
+    "HMCResult",
+    "MAPResult",
+    "Posterior",
+    "SIRResult",
+    "best_of_prior",
+    "coverage_curve",
+    "effective_sample_size",
+    "expected_coverage",
+    "find_map",
+    "hpd_ranks",
+    "mmd",
+    "sampling_importance_resampling",
+]

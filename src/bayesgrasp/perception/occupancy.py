@@ -388,7 +388,8 @@ class OccupancyEncoder(nn.Module):
         point_input: "local" (offset inside the cell; translation-equivariant
             on the cell grid) or "global" (normalised absolute coordinates).
         tsdf_resolution: T when a TSDF volume is also given (else None).  The
-            TSDF must be indexed ``[b, 0, ix, iy, iz]`` over the same bounds;
+            TSDF must be indexed ``[b, 0, ix, iy, iz]`` over the same bounds
+            (``TSDFVolume.vgn_grid()[None]`` of ``perception.tsdf`` is);
             for each plane its column along the normal axis is mixed by a 1x1
             conv into C channels, resampled to R x R and added to the scattered
             point features before the U-Net.
@@ -632,7 +633,12 @@ class ConvOccupancyNetwork(nn.Module):
         return torch.sigmoid(self.logits(planes, x))
 
     def log_occupancy(self, planes: FeaturePlanes, x: torch.Tensor) -> torch.Tensor:
-        """log p(o = 1 | x, P) (B, M), via logsigmoid (finite for any logit)."""
+        """log p(o = 1 | x, P) (B, M), via logsigmoid (finite for any logit).
+
+        Differentiable in ``x``; outside the workspace bounds the planes are
+        read at the border, so the gradient there only comes from
+        ``use_position`` (zero by default): keep x in the bounds by the prior.
+        """
         return F.logsigmoid(self.logits(planes, x))
 
     def forward(self, points: torch.Tensor, x: torch.Tensor, tsdf: torch.Tensor | None = None) -> torch.Tensor:
@@ -702,8 +708,9 @@ def train_occupancy(
 
     Args:
         data: a dataset whose items are ``(points (N, 3), queries (M, 3),
-            labels (M,))`` with the same N and M for every item (e.g.
-            :class:`SyntheticOccupancyData`).
+            labels (M,))``, or with a fourth entry ``tsdf (1, T, T, T)`` for
+            a TSDF-conditioned network, with the same N and M for every item
+            (e.g. :class:`SyntheticOccupancyData`).
         steps: optimiser steps; each draws ``batch_size`` items uniformly with
             replacement using ``generator``.
         generator: torch.Generator or int seed (the only randomness).
@@ -728,8 +735,8 @@ def train_occupancy(
     for step in range(steps):
         idx = torch.randint(0, n, (batch_size,), generator=gen).tolist()
         items = [data[i] for i in idx]
-        points, queries, labels = (torch.stack([it[k] for it in items]).to(dtype) for k in range(3))
-        loss = occupancy_loss(net, points, queries, labels)
+        stacked = [torch.stack([it[k] for it in items]).to(dtype) for k in range(len(items[0]))]
+        loss = occupancy_loss(net, *stacked)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

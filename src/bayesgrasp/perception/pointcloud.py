@@ -97,13 +97,16 @@ def crop_box(
 
     Args:
         points: ``(N, 3)``.
-        low, high: box corners; the default is the protocol's cropping volume.
+        low, high: box corners (+-inf leaves an axis open); the default is
+            the protocol's cropping volume.
 
     Returns:
         ``(M, 3)`` kept points and the ``(N,)`` boolean mask that selects them.
     """
     p = as_points(points, allow_empty=True)
-    lo, hi = _as_vec3(low, "low"), _as_vec3(high, "high")
+    lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    if lo.shape != (3,) or hi.shape != (3,) or np.isnan(lo).any() or np.isnan(hi).any():
+        raise ValueError(f"low and high must be 3 numbers each (+-inf allowed), got {low!r}, {high!r}")
     if not (lo < hi).all():
         raise ValueError(f"crop box needs low < high on every axis, got low={lo}, high={hi}")
     mask = np.all((p >= lo) & (p <= hi), axis=1)

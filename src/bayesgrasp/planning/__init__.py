@@ -1,1 +1,25 @@
-"""bayesgrasp.planning."""
+"""bayesgrasp.planning: from an observation to ranked grasps by Bayesian inference.
+
+- :class:`Observation`: depth image(s) + K + T_world_camera (+ T_world_workspace).
+- :class:`GraspModel`: occupancy network + grasp ratio ensemble + prior settings.
+- :class:`GraspPosterior`: p(h | S = 1, o = 1, P) ~ r(S = 1 | h, o, P) p(h | o = 1, P)
+  for one observation (encoded once).
+- :func:`plan`: MAP by the seed's Ch. 10 recipe, ranked alternatives, posterior samples.
+"""
+
+from bayesgrasp.planning.observation import EmptyObservationError, Observation
+from bayesgrasp.planning.planner import GraspPlan, PlannedGrasp, grasp_pose_workspace, plan, plan_posterior
+from bayesgrasp.planning.posterior import GraspModel, GraspPosterior, SuccessRateEstimate
+
+__all__ = [
+    "EmptyObservationError",
+    "GraspModel",
+    "GraspPlan",
+    "GraspPosterior",
+    "Observation",
+    "PlannedGrasp",
+    "SuccessRateEstimate",
+    "grasp_pose_workspace",
+    "plan",
+    "plan_posterior",
+]

@@ -32,7 +32,7 @@ import math
 import os
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -44,6 +44,14 @@ from bayesgrasp.sim.world import World
 
 #: Controllers a :class:`GripperSpec` may name.
 CONTROLLERS = ("parallel_jaw", "underactuated")
+
+#: Joints the underactuated controller drives (fingers B and C with a spread
+#: joint, the thumb A without).
+UNDERACTUATED_JOINTS = (
+    "spread_b", "proximal_b", "distal_b",
+    "spread_c", "proximal_c", "distal_c",
+    "proximal_a", "distal_a",
+)
 
 #: Where an unused hand waits: far above the workspace, out of every scene
 #: (each hand of a world 1 m further along x, so parked hands never touch).
@@ -172,6 +180,9 @@ class GripperSpec:
         min_width: a grasp holds something when :meth:`Gripper.width` exceeds
             this after the retreat, metres.
         hand_max_force: force limit of the constraint moving the hand, N.
+        joint_names: the URDF joints the controller drives: two prismatic
+            finger joints for ``"parallel_jaw"``; :data:`UNDERACTUATED_JOINTS`
+            for ``"underactuated"``.
     """
 
     name: str
@@ -185,10 +196,12 @@ class GripperSpec:
     finger_force: float
     min_width: float = 0.008
     hand_max_force: float = 300.0
-    _joint_names: tuple[str, ...] = field(default=(), repr=False)
+    joint_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "T_flange_tcp", check_transform(self.T_flange_tcp, "T_flange_tcp"))
+        T = check_transform(self.T_flange_tcp, "T_flange_tcp").copy()
+        T.setflags(write=False)
+        object.__setattr__(self, "T_flange_tcp", T)
         object.__setattr__(self, "_T_tcp_flange", invert_transform(self.T_flange_tcp))
         for attr in ("max_opening", "finger_depth", "finger_force", "min_width", "hand_max_force"):
             v = getattr(self, attr)
@@ -201,6 +214,12 @@ class GripperSpec:
         missing = [t for t in self.grasp_types if t not in self.closing_boxes]
         if missing:
             raise ValueError(f"closing_boxes lacks a box for grasp type(s) {missing}")
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        if self.controller == "parallel_jaw" and len(self.joint_names) != 2:
+            raise ValueError(f"joint_names must name 2 finger joints for a parallel jaw, got {self.joint_names}")
+        if self.controller == "underactuated" and set(self.joint_names) != set(UNDERACTUATED_JOINTS):
+            raise ValueError(f"joint_names must be {UNDERACTUATED_JOINTS} for an underactuated hand, "
+                             f"got {self.joint_names}")
 
     @property
     def default_grasp_type(self) -> str:
@@ -269,7 +288,7 @@ class PandaHand(GripperSpec):
             grasp_types=("parallel",),
             closing_boxes={"parallel": ClosingBox.from_bounds(lo, hi)},
             finger_force=finger_force,
-            _joint_names=("panda_finger_joint1", "panda_finger_joint2"),
+            joint_names=("panda_finger_joint1", "panda_finger_joint2"),
         )
 
     def resolved_urdf(self) -> Path:
@@ -346,11 +365,7 @@ class ThreeFingerHand(GripperSpec):
             grasp_types=tuple(TF_SPREAD),
             closing_boxes={t: _three_finger_box(s) for t, s in TF_SPREAD.items()},
             finger_force=finger_force,
-            _joint_names=(
-                "spread_b", "proximal_b", "distal_b",
-                "spread_c", "proximal_c", "distal_c",
-                "proximal_a", "distal_a",
-            ),
+            joint_names=UNDERACTUATED_JOINTS,
         )
 
 
@@ -386,10 +401,10 @@ class Gripper:
             pybullet.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
             for j in range(pybullet.getNumJoints(self.body, physicsClientId=c))
         }
-        missing = [n for n in spec._joint_names if n not in names]
+        missing = [n for n in spec.joint_names if n not in names]
         if missing:
             raise ValueError(f"spec: the URDF {spec.urdf} lacks joints {missing}")
-        self.joints = {n: names[n] for n in spec._joint_names}
+        self.joints = {n: names[n] for n in spec.joint_names}
         self.links = list(range(pybullet.getNumJoints(self.body, physicsClientId=c)))
         for j in self.links:
             # Joint damping would slow the fingers; the motors alone set their speed.
@@ -406,7 +421,7 @@ class Gripper:
         self._closing = False
         self._grasp_type = spec.default_grasp_type
         if spec.controller == "parallel_jaw":
-            j1, j2 = (self.joints[n] for n in spec._joint_names)
+            j1, j2 = (self.joints[n] for n in spec.joint_names)
             # Couple the fingers: q1 - q2 = 0 (their axes are mirrored in the URDF).
             gear = pybullet.createConstraint(
                 self.body, j1, self.body, j2, pybullet.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0],
@@ -459,9 +474,9 @@ class Gripper:
     # ------------------------------------------------------------- fingers
     def _open_configuration(self) -> dict[str, float]:
         if self.spec.controller == "parallel_jaw":
-            return {n: 0.5 * self.spec.max_opening for n in self.spec._joint_names}
+            return {n: 0.5 * self.spec.max_opening for n in self.spec.joint_names}
         spread = TF_SPREAD[self._grasp_type]
-        return {n: (spread if n.startswith("spread") else 0.0) for n in self.spec._joint_names}
+        return {n: (spread if n.startswith("spread") else 0.0) for n in self.spec.joint_names}
 
     def _hold_open(self) -> None:
         c = self.client
@@ -483,7 +498,7 @@ class Gripper:
         self._open = False
         c = self.client
         if self.spec.controller == "parallel_jaw":
-            for name in self.spec._joint_names:
+            for name in self.spec.joint_names:
                 # Velocity control under a force limit: the finger stalls at contact
                 # pressing with exactly `force`.
                 pybullet.setJointMotorControl2(self.body, self.joints[name], pybullet.VELOCITY_CONTROL,
@@ -526,7 +541,7 @@ class Gripper:
         c = self.client
         if self.spec.controller == "parallel_jaw":
             return float(sum(pybullet.getJointState(self.body, self.joints[n], physicsClientId=c)[0]
-                             for n in self.spec._joint_names))
+                             for n in self.spec.joint_names))
         T_grasp_world = invert_transform(self.grasp_pose())
         tip_y = {}
         for f in "abc":
@@ -569,14 +584,27 @@ class Gripper:
         return lo, hi
 
     def candidates(self, lo: np.ndarray, hi: np.ndarray, bodies: Sequence[int]) -> list[int]:
-        """Those of ``bodies`` whose broad-phase AABB overlaps the box ``lo`` (3,) .. ``hi`` (3,)."""
-        found = pybullet.getOverlappingObjects(lo.tolist(), hi.tolist(), physicsClientId=self.client) or ()
-        near = {int(b) for b, _ in found}
-        return [b for b in bodies if b in near]
+        """Those of ``bodies`` with a link whose AABB overlaps the box ``lo`` (3,) .. ``hi`` (3,).
+
+        Uses ``getAABB`` (current poses), not the broad phase, whose boxes
+        are stale after ``restoreState`` until the next step.
+        """
+        c = self.client
+        out = []
+        for b in bodies:
+            for link in range(-1, pybullet.getNumJoints(b, physicsClientId=c)):
+                blo, bhi = pybullet.getAABB(b, link, physicsClientId=c)
+                if (blo[0] <= hi[0] and blo[1] <= hi[1] and blo[2] <= hi[2]
+                        and bhi[0] >= lo[0] and bhi[1] >= lo[1] and bhi[2] >= lo[2]):
+                    out.append(b)
+                    break
+        return out
 
     def overlaps(self, T_world_grasp: np.ndarray, bodies: Sequence[int], distance: float = 0.0,
                  grasp_type: str | None = None) -> list[int]:
         """Bodies within ``distance`` of the open hand placed at ``T_world_grasp`` (4, 4).
+
+        A negative ``distance`` asks for bodies the hand penetrates deeper than ``-distance``.
 
         Teleports the hand (:meth:`place_open`; no stepping) and queries
         ``getClosestPoints``, which, unlike contact points, works right after a move.
@@ -585,8 +613,10 @@ class Gripper:
         return self._overlapping(bodies, distance)
 
     def _overlapping(self, bodies: Sequence[int], distance: float) -> list[int]:
-        c = self.client
-        return [b for b in bodies if pybullet.getClosestPoints(self.body, b, distance, physicsClientId=c)]
+        # A negative distance asks for penetration deeper than -distance.
+        c, query = self.client, max(distance, 0.0)
+        return [b for b in bodies
+                if any(pt[8] <= distance for pt in pybullet.getClosestPoints(self.body, b, query, physicsClientId=c))]
 
     def _box_shape(self, grasp_type: str) -> int:
         if grasp_type not in self._shape_cache:

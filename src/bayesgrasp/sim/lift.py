@@ -4,6 +4,7 @@ Execution (the clutter benchmark's protocol, see
 ``/work/shared/docs/clutter-protocol.md``): spawn the open hand
 ``pregrasp_distance`` (5 cm) back along the grasp frame's -z; contact at spawn
 is a failure.  Approach in 2 mm waypoints at 0.1 m/s; contact on the approach
+(checked after every step)
 is a failure when ``abort_on_contact`` (data generation) and otherwise stops
 the approach (evaluation).  Close for 0.5 s with the finger effort; retreat
 0.1 m, straight up if the approach is more than 60 deg from vertical, else back
@@ -16,11 +17,10 @@ contact points, work right after a move):
 
 1. the hand at the pre-grasp pose overlaps anything -> ``collision_at_spawn``
    (checked in both modes: it is the protocol's definition);
-2. the hand overlaps anything along the approach, at the pre-grasp + k cm and
-   at the grasp pose queried ``grasp_query_offset`` (1.5 mm) short of it
-   (the constraint-driven hand stops ~1.4 mm short, so grazing contacts
-   closer than that never happen) -> ``contact_on_approach`` when aborting on
-   contact;
+2. the hand penetrates anything by more than ``overlap_tolerance`` (0.5 mm)
+   along the approach, at the pre-grasp + k cm and at the grasp pose queried
+   ``grasp_query_offset`` (1.5 mm) short of it (the constraint-driven hand
+   stops 1.39 mm short) -> ``contact_on_approach`` when aborting on contact;
 3. nothing lies within ``closing_box_margin`` (3 mm) of the gripper's closing
    box at the grasp pose and the approach is free -> ``closed_on_nothing``.
 
@@ -70,6 +70,9 @@ class LiftConfig:
             most this, m.
         grasp_query_offset: the early exit queries the hand this far short
             of the grasp (along -z), m.
+        overlap_tolerance: the approach queries count a body as hit only
+            when the hand penetrates it deeper than this, m (grazing contacts
+            of < 0.1 mm were seen to go either way in full simulation).
         sweep_step: spacing of the extra approach queries, m.
         closing_box_margin: anything within this of the closing box counts
             as between the fingers, m.
@@ -87,6 +90,7 @@ class LiftConfig:
     vertical_threshold: float = math.radians(60.0)
     contact_tolerance: float = 0.0
     grasp_query_offset: float = 0.0015
+    overlap_tolerance: float = 0.0005
     sweep_step: float = 0.01
     closing_box_margin: float = 0.003
     max_linear_speed: float = 5.0
@@ -99,7 +103,7 @@ class LiftConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
-        for name in ("contact_tolerance", "grasp_query_offset", "closing_box_margin"):
+        for name in ("contact_tolerance", "grasp_query_offset", "overlap_tolerance", "closing_box_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -225,13 +229,20 @@ def lift_test(
         gripper.reset(T_pre, gt)
         dt = world.config.time_step
 
-        def run(k: int) -> None:
+        def run(k: int, watch_contacts: bool = False) -> list[int]:
             nonlocal n_steps
             for _ in range(k):
                 gripper.control_step()
                 pybullet.stepSimulation(physicsClientId=c)
-            n_steps += k
+                n_steps += 1
+                # Every step, not every waypoint: a light object knocked by the
+                # hand can be clear again within a waypoint's 4 steps.
+                touched = gripper.contacts(config.contact_tolerance) if watch_contacts else []
+                if touched:
+                    _check_stable(c, objects + [gripper.body], config)
+                    return touched
             _check_stable(c, objects + [gripper.body], config)
+            return []
 
         try:
             # Approach.
@@ -239,8 +250,7 @@ def lift_test(
             n_wp = max(1, int(round(config.pregrasp_distance / config.approach_step)))
             for i in range(1, n_wp + 1):
                 gripper.move_to(T_pre @ translation((0.0, 0.0, config.pregrasp_distance * i / n_wp)))
-                run(k)
-                touched = gripper.contacts(config.contact_tolerance)
+                touched = run(k, watch_contacts=True)
                 if touched:
                     if abort_on_contact:
                         return done("contact_on_approach", n_steps, gripper.width(), touched[0])
@@ -285,11 +295,12 @@ def _early_exit(
     # A translating hand's AABB stays inside the union of its end AABBs: only
     # bodies overlapping that union can be hit anywhere along the approach.
     near = gripper.candidates(np.minimum(lo, aabb_pre[0]), np.maximum(hi, aabb_pre[1]), others)
-    hit = gripper._overlapping(near, 0.0) if near else []
+    tol = -config.overlap_tolerance
+    hit = gripper._overlapping(near, tol) if near else []
     if near and not hit:
         for s in np.arange(config.sweep_step, end, config.sweep_step):
             gripper._place_open(T @ translation((0.0, 0.0, float(s) - config.pregrasp_distance)), grasp_type)
-            hit = gripper._overlapping(near, 0.0)
+            hit = gripper._overlapping(near, tol)
             if hit:
                 break
     if hit:
@@ -320,18 +331,44 @@ def _trial_state(world: World, gripper: Gripper, others: list[int]) -> int:
     fp = _fingerprint(world.client, others)
     saved = gripper._saved_state
     gripper._saved_state = None
+    state = None
     if saved is not None:
         try:
             if saved[0] == fp:
-                world.restore_state(saved[1])
-                gripper._saved_state = saved
-                return saved[1]
-            world.remove_state(saved[1])
+                state = saved[1]
+            else:
+                world.remove_state(saved[1])
         except ValueError:
             pass  # the state was freed or the bodies changed: save afresh
-    state = world.save_state()
+    if state is None:
+        state = world.save_state()
+    _clear_contact_caches(world.client, others + [gripper.body])
+    world.restore_state(state)
     gripper._saved_state = (fp, state)
     return state
+
+
+#: Collision-detection passes that flush the broad phase (it drops ~10 % of stale pairs a pass).
+_FLUSH_PASSES = 40
+
+
+def _clear_contact_caches(client: int, bodies: list[int]) -> None:
+    """Drop every broad-phase pair and contact manifold, so no trial inherits solver state.
+
+    restoreState restores poses and velocities, and the cached contact points
+    of manifolds that still exist; but pairs and manifolds made since persist,
+    and their order and warm-start impulses change the solver's result after
+    different trials (~0.04 % of labels flip).  Moving the bodies 1 km apart
+    (the table is a 200 m slab) and running collision detection until the
+    broad phase has dropped every pair frees all manifolds; the caller then
+    restores the state, and every trial starts from the same empty caches,
+    whose pairs PyBullet re-creates in sorted order (deterministicOverlappingPairs).
+    """
+    for i, b in enumerate(bodies):
+        pybullet.resetBasePositionAndOrientation(b, [1000.0 * (i + 1), -1000.0 * (i + 1), 1000.0], [0, 0, 0, 1],
+                                                 physicsClientId=client)
+    for _ in range(_FLUSH_PASSES):
+        pybullet.performCollisionDetection(physicsClientId=client)
 
 
 def _check_stable(client: int, bodies: list[int], config: LiftConfig) -> None:

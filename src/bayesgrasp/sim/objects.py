@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -139,13 +140,17 @@ class ObjectSet:
         if (root / "scales.json").is_file():
             scales = {str(k): float(v) for k, v in json.loads((root / "scales.json").read_text()).items()}
         urdfs = sorted(root.rglob("*.urdf"))
-        urdf_stems = {u.with_suffix("") for u in urdfs}
-        # A mesh next to a URDF of the same stem is that URDF's geometry, not an object.
+        # Meshes a URDF refers to are its geometry, not objects of their own.
+        referenced = {
+            (u.parent / ref).resolve()
+            for u in urdfs
+            for ref in re.findall(r'filename\s*=\s*"([^"]+)"', u.read_text(errors="replace"))
+        }
         meshes = sorted(
             m
             for m in root.rglob("*")
             if m.suffix.lower() in _MESH_SUFFIXES
-            and m.with_suffix("") not in urdf_stems
+            and m.resolve() not in referenced
             and "_vhacd" not in m.stem
         )
         cache_root = Path(cache) if cache is not None else cache_dir()

@@ -1,0 +1,368 @@
+"""The planner interface of the clutter benchmark: observation -> ranked grasps.
+
+A planner is any callable ``planner(observation) -> PlannerOutput`` (or a
+sequence of :class:`Grasp`, which :func:`run_planner` ranks and times). The
+benchmark loop only talks to planners through :func:`run_planner`, so this
+project's MAP and prior-sampling planners and the baselines (the antipodal
+heuristic, VGN) all run on exactly the same observations.
+
+Grasp frame (the clutter protocol, Franka Panda hand): origin at the palm
+centre between the fingers, +z the approach axis, +y the closing axis,
+fingertips at z = +0.05 m. ``T_world_grasp`` maps grasp-frame points to the
+world (workspace) frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from bayesgrasp.perception.depth import depth_to_points
+from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, TABLE_HEIGHT, crop_box, estimate_normals
+from bayesgrasp.perception.tsdf import TSDFVolume
+
+__all__ = [
+    "Grasp",
+    "Observation",
+    "Planner",
+    "PlannerOutput",
+    "as_planner_output",
+    "planner_name",
+    "run_planner",
+    "time_planner",
+]
+
+
+def _vector(value: object, size: int, name: str) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be {size} numbers, got {type(value).__name__}") from exc
+    if a.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} holds non-finite values: {a}")
+    return a
+
+
+def _rotation_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a 3x3 rotation (Shepperd's branch choice)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    diag = (R[0, 0], R[1, 1], R[2, 2])
+    if tr >= max(diag):
+        s = 2.0 * math.sqrt(max(tr + 1.0, 0.0))
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif diag[0] >= diag[1] and diag[0] >= diag[2]:
+        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif diag[1] >= diag[2]:
+        s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    qa = np.asarray(q, dtype=np.float64)
+    qa /= np.linalg.norm(qa)
+    return -qa if qa[3] < 0 else qa
+
+
+def _quat_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One parallel-jaw grasp in the world (workspace) frame.
+
+    Attributes:
+        position: ``(3,)`` grasp-frame origin (palm centre), metres.
+        quat_xyzw: ``(4,)`` unit quaternion of ``R_world_grasp`` (x, y, z, w).
+        width: opening the planner asks for (m), >= 0 (the lift test always
+            spawns the hand fully open; the width is logged and used for filtering).
+        score: planner confidence in [0, 1] (ranking key).
+        planner: name of the planner that proposed it.
+    """
+
+    position: np.ndarray
+    quat_xyzw: np.ndarray
+    width: float
+    score: float
+    planner: str = ""
+
+    def __post_init__(self) -> None:
+        p = _vector(self.position, 3, "position")
+        q = _vector(self.quat_xyzw, 4, "quat_xyzw")
+        n = float(np.linalg.norm(q))
+        if abs(n - 1.0) > 1e-3:
+            raise ValueError(f"quat_xyzw must be a unit quaternion (x, y, z, w), got norm {n:.6f}")
+        if not (isinstance(self.width, (int, float, np.floating, np.integer)) and math.isfinite(self.width)):
+            raise ValueError(f"width must be a finite number (m), got {self.width!r}")
+        if self.width < 0:
+            raise ValueError(f"width must be >= 0 (m), got {self.width}")
+        if not (isinstance(self.score, (int, float, np.floating, np.integer)) and 0.0 <= self.score <= 1.0):
+            raise ValueError(f"score must be a number in [0, 1], got {self.score!r}")
+        if not isinstance(self.planner, str):
+            raise TypeError(f"planner must be a str, got {type(self.planner).__name__}")
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "quat_xyzw", q / n)
+        object.__setattr__(self, "width", float(self.width))
+        object.__setattr__(self, "score", float(self.score))
+
+    @classmethod
+    def from_matrix(cls, T_world_grasp: object, width: float, score: float, planner: str = "") -> Grasp:
+        """Build from a ``(4, 4)`` rigid transform ``T_world_grasp``.
+
+        Raises:
+            ValueError: not a rigid 4x4 transform (rotation off SO(3) by > 1e-4).
+        """
+        if isinstance(T_world_grasp, torch.Tensor):
+            T_world_grasp = T_world_grasp.detach().cpu().numpy()
+        T = np.asarray(T_world_grasp, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_world_grasp must have shape (4, 4), got {T.shape}")
+        if not np.isfinite(T).all():
+            raise ValueError("T_world_grasp holds non-finite values")
+        R = T[:3, :3]
+        if (
+            np.abs(R.T @ R - np.eye(3)).max() > 1e-4
+            or abs(np.linalg.det(R) - 1.0) > 1e-4
+            or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9
+        ):
+            raise ValueError("T_world_grasp must be a rigid transform (rotation in SO(3), last row 0 0 0 1)")
+        return cls(T[:3, 3].copy(), _rotation_to_quat_xyzw(R), width, score, planner)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3)`` ``R_world_grasp``; columns are the grasp x, y (closing) and z (approach) axes."""
+        return _quat_xyzw_to_rotation(self.quat_xyzw)
+
+    @property
+    def T_world_grasp(self) -> np.ndarray:
+        """``(4, 4)`` float64 grasp pose."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation
+        T[:3, 3] = self.position
+        return T
+
+    @property
+    def approach(self) -> np.ndarray:
+        """``(3,)`` unit approach axis (grasp +z) in the world frame."""
+        return self.rotation[:, 2]
+
+    @property
+    def closing_axis(self) -> np.ndarray:
+        """``(3,)`` unit closing axis (grasp +y) in the world frame (sign arbitrary: the hand is symmetric)."""
+        return self.rotation[:, 1]
+
+
+@dataclass(frozen=True)
+class PlannerOutput:
+    """Ranked grasps (best first) with their scores and the wall-clock planning time.
+
+    Attributes:
+        grasps: grasps sorted by non-increasing score.
+        scores: ``(N,)`` float64, equal to ``[g.score for g in grasps]``.
+        planning_time_s: time spent planning (s), >= 0.
+    """
+
+    grasps: tuple[Grasp, ...]
+    scores: np.ndarray
+    planning_time_s: float
+
+    def __post_init__(self) -> None:
+        grasps = tuple(self.grasps)
+        for i, g in enumerate(grasps):
+            if not isinstance(g, Grasp):
+                raise TypeError(f"grasps[{i}] must be a Grasp, got {type(g).__name__}")
+        s = np.asarray(self.scores, dtype=np.float64).reshape(-1)
+        if s.shape[0] != len(grasps):
+            raise ValueError(f"scores has {s.shape[0]} entries for {len(grasps)} grasps")
+        if len(grasps) and not np.allclose(s, [g.score for g in grasps]):
+            raise ValueError("scores must equal the grasps' scores")
+        if np.any(np.diff(s) > 0):
+            raise ValueError("grasps must be ranked by non-increasing score")
+        t = self.planning_time_s
+        if not (isinstance(t, (int, float, np.floating)) and math.isfinite(t) and t >= 0):
+            raise ValueError(f"planning_time_s must be a finite number >= 0, got {t!r}")
+        object.__setattr__(self, "grasps", grasps)
+        object.__setattr__(self, "scores", s)
+        object.__setattr__(self, "planning_time_s", float(t))
+
+    def __len__(self) -> int:
+        return len(self.grasps)
+
+    @property
+    def best(self) -> Grasp | None:
+        """The top-ranked grasp, or None when the planner found none."""
+        return self.grasps[0] if self.grasps else None
+
+
+@dataclass
+class Observation:
+    """What a planner sees: fused depth views of the scene (world = workspace frame).
+
+    Planners take the representation they need; each is computed once and cached
+    (the TSDF for VGN, the cropped point cloud with normals for the heuristic).
+
+    Attributes:
+        depths: ``(V, H, W)`` float32 z-depth in metres, NaN where missing.
+        K: ``(3, 3)`` OpenCV intrinsics shared by the views.
+        T_world_cameras: ``(V, 4, 4)`` camera-to-world transforms.
+        table_height: table top z (m).
+        truth: privileged simulator state (e.g. ``{"world": World, "gripper": Gripper}``)
+            for scripted oracle planners in tests; real planners must ignore it.
+    """
+
+    depths: np.ndarray
+    K: np.ndarray
+    T_world_cameras: np.ndarray
+    table_height: float = TABLE_HEIGHT
+    truth: dict = field(default_factory=dict, repr=False)
+    _tsdf: TSDFVolume | None = field(default=None, init=False, repr=False)
+    _cloud: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.depths, dtype=np.float32)
+        if d.ndim == 2:
+            d = d[None]
+        if d.ndim != 3:
+            raise ValueError(f"depths must have shape (V, H, W) or (H, W), got {d.shape}")
+        K = np.asarray(self.K, dtype=np.float64)
+        if K.shape != (3, 3) or not np.isfinite(K).all():
+            raise ValueError(f"K must be a finite (3, 3) matrix, got shape {K.shape}")
+        T = np.asarray(self.T_world_cameras, dtype=np.float64)
+        if T.ndim == 2:
+            T = T[None]
+        if T.shape != (d.shape[0], 4, 4) or not np.isfinite(T).all():
+            raise ValueError(
+                f"T_world_cameras must be finite with shape ({d.shape[0]}, 4, 4) (one per view), got {T.shape}"
+            )
+        self.depths, self.K, self.T_world_cameras = d, K, T
+
+    @property
+    def n_views(self) -> int:
+        return int(self.depths.shape[0])
+
+    def tsdf(self) -> TSDFVolume:
+        """The 40^3 TSDF of the 0.3 m workspace fused from every view (cached)."""
+        if self._tsdf is None:
+            vol = TSDFVolume()
+            seen = self._views_with_depth()
+            if seen.any():
+                vol.integrate(self.depths[seen], self.K, self.T_world_cameras[seen])
+            self._tsdf = vol
+        return self._tsdf
+
+    def _views_with_depth(self) -> np.ndarray:
+        """``(V,)`` bool: views with at least one valid depth pixel (all-missing views carry nothing)."""
+        d = self.depths.reshape(self.n_views, -1)
+        return (np.isfinite(d) & (d > 0)).any(axis=1)
+
+    def point_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(N, 3)`` and unit normals ``(N, 3)`` (facing their camera), cropped, table removed.
+
+        Normals are estimated per view and oriented towards that view's camera,
+        so they point out of the objects; the protocol's crop volume (z >= 0.055)
+        drops the table.
+        """
+        if self._cloud is None:
+            pts, nrm = [], []
+            seen = self._views_with_depth()
+            per_view = depth_to_points(self.depths[seen], self.K, self.T_world_cameras[seen]) if seen.any() else []
+            for p, T in zip(per_view, self.T_world_cameras[seen]):
+                p = np.asarray(p, dtype=np.float64)
+                lo = np.array(CROP_LOW)
+                lo[2] = max(lo[2], self.table_height + 0.005)
+                p, _ = crop_box(p, lo, CROP_HIGH)
+                if p.shape[0] < 3:
+                    continue
+                pts.append(p)
+                nrm.append(estimate_normals(p, camera_position=T[:3, 3]))
+            if pts:
+                self._cloud = (np.concatenate(pts), np.concatenate(nrm))
+            else:
+                self._cloud = (np.zeros((0, 3)), np.zeros((0, 3)))
+        return self._cloud
+
+    def is_empty(self, min_points: int = 10) -> bool:
+        """True when fewer than ``min_points`` points lie above the table in the crop volume."""
+        return self.point_cloud()[0].shape[0] < min_points
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """Anything callable on an observation that returns ranked grasps.
+
+    Implementations should set ``name`` (used in logs); plain functions work too.
+    """
+
+    def __call__(self, observation: Observation) -> PlannerOutput | Sequence[Grasp]: ...
+
+
+def as_planner_output(result: PlannerOutput | Sequence[Grasp], planning_time_s: float) -> PlannerOutput:
+    """Normalise a planner's return value: rank a bare sequence of grasps by score."""
+    if isinstance(result, PlannerOutput):
+        return result
+    if result is None:
+        raise TypeError("a planner must return a PlannerOutput or a sequence of Grasp, got None")
+    grasps = sorted(result, key=lambda g: -g.score) if len(result) else []
+    return PlannerOutput(tuple(grasps), np.array([g.score for g in grasps]), planning_time_s)
+
+
+def run_planner(
+    planner: Callable[[Observation], PlannerOutput | Sequence[Grasp]], observation: Observation
+) -> PlannerOutput:
+    """Call ``planner`` on ``observation``, timing it; always returns a ranked :class:`PlannerOutput`.
+
+    A planner that reports its own ``planning_time_s`` keeps it (it may exclude
+    work such as TSDF fusion shared by all planners); otherwise the wall clock
+    of the call is used.
+    """
+    if not callable(planner):
+        raise TypeError(f"planner must be callable, got {type(planner).__name__}")
+    t0 = time.perf_counter()
+    result = planner(observation)
+    elapsed = time.perf_counter() - t0
+    return as_planner_output(result, elapsed)
+
+
+def time_planner(
+    planner: Callable[[Observation], PlannerOutput | Sequence[Grasp]],
+    observation: object,
+    *,
+    repeats: int = 20,
+    warmup: int = 3,
+) -> np.ndarray:
+    """``(repeats,)`` planning times (s) of ``planner`` on one observation, after ``warmup`` calls.
+
+    Each time is the planner's own ``planning_time_s`` (see :func:`run_planner`).
+    Report the median and name the hardware: the numbers depend on the machine.
+    """
+    if repeats < 1 or warmup < 0:
+        raise ValueError(f"need repeats >= 1 and warmup >= 0, got {repeats}, {warmup}")
+    for _ in range(warmup):
+        run_planner(planner, observation)  # type: ignore[arg-type]
+    return np.array([run_planner(planner, observation).planning_time_s for _ in range(repeats)])  # type: ignore[arg-type]
+
+
+def planner_name(planner: object) -> str:
+    """A planner's ``name`` attribute, else its function / class name."""
+    name = getattr(planner, "name", None)
+    if isinstance(name, str) and name:
+        return name
+    return getattr(planner, "__name__", type(planner).__name__)

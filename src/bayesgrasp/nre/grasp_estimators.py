@@ -1,0 +1,300 @@
+"""Grasp ratio estimators r(S | h, o, P) on occupancy features (seed Ch. 9-10).
+
+The observation enters only through the occupancy encoder's three feature
+planes (c_xy, c_xz, c_yz; :class:`~bayesgrasp.perception.occupancy.FeaturePlanes`):
+the encoder (trained first, for occupancy, and shared by every ensemble
+member) maps the point cloud P to planes once, and the estimator's ``x`` is
+those planes stacked into one tensor, ``(*, 3, C, R, R)`` (:func:`planes_to_tensor`).
+Each estimator then
+
+1. ``embed_x``: mixes the C channels of every plane into C' by a learned 1x1
+   convolution (its own adaptation of the shared features), once per
+   observation -> flattened (*, 3 C' R R);
+2. ``forward_embedded`` for every grasp h: reads the point-wise feature
+   psi(P, c(h)) at the closed-fingertip centre ``c(h) = x + d R(q) e_z``
+   (the point the occupancy prior is about, see
+   :mod:`bayesgrasp.distributions.occupancy_prior`) and the local feature
+   Psi(P, h) - for 4-DoF a k x k crop of c_xy centred at x and rotated by the
+   yaw (:func:`~bayesgrasp.perception.features.local_features_s1`), for 6-DoF
+   psi on a gripper-aligned 3-D grid covering the fingers
+   (:func:`~bayesgrasp.perception.features.local_features_s3`) - and feeds
+   them with an embedding of h (box-scaled position; (cos a, sin a, cos 2a,
+   sin 2a) or the flattened rotation matrix, invariant to q ~ -q) and the
+   label S to an MLP -> log r.
+
+Thousands of grasps against one observation cost one ``grid_sample`` per
+plane and one MLP pass; the planes are never copied per grasp.  Everything is
+differentiable in h (bilinear sampling), which MAP and HMC need.
+
+``theta`` follows :class:`~bayesgrasp.nre.losses.LabelledNRELoss`: with
+``labelled=True`` (default) theta = [h, S] of size D + 1 and the estimator
+learns log r(S | h, obs) = log p(S | h, obs) - log p(S | obs); at inference use
+``estimator(LabelledNRELoss.join(h, 1.0), x)``.  With ``labelled=False``
+theta = h (plain NRE on successful grasps).
+
+Broadcasting: theta (*a, T) against x_embedded (*b, E) gives log r of shape
+broadcast(*a, *b), exactly as :class:`~bayesgrasp.nre.estimators.RatioEstimator`;
+e.g. (N, T) grasps against one observation (E,) or (1, E), or the loss's
+(2, B, T) against (B, E).  Ensembles: :class:`~bayesgrasp.nre.ensembles.RatioEnsemble`
+of these (:func:`grasp_ratio_ensemble`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET, grasp_point
+from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
+from bayesgrasp.nre.checkpoint import register_checkpointable
+from bayesgrasp.nre.ensembles import RatioEnsemble
+from bayesgrasp.perception.features import local_features_s1, local_features_s3
+from bayesgrasp.perception.occupancy import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
+
+__all__ = [
+    "planes_to_tensor",
+    "tensor_to_planes",
+    "GraspRatioEstimator",
+    "grasp_ratio_ensemble",
+]
+
+
+def planes_to_tensor(planes: FeaturePlanes) -> torch.Tensor:
+    """Stack the planes of B observations: -> (B, 3, C, R, R), order xy, xz, yz."""
+    if not isinstance(planes, FeaturePlanes):
+        raise TypeError(f"planes must be FeaturePlanes, got {type(planes).__name__}")
+    return torch.stack([planes.xy, planes.xz, planes.yz], dim=1)
+
+
+def tensor_to_planes(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> FeaturePlanes:
+    """Inverse of :func:`planes_to_tensor`: (B, 3, C, R, R) -> FeaturePlanes."""
+    x = check_tensor(x, "x")
+    if x.dim() != 5 or x.shape[1] != 3:
+        raise ValueError(f"x must have shape (B, 3, C, R, R), got {tuple(x.shape)}")
+    return FeaturePlanes(x[:, 0], x[:, 1], x[:, 2], low.to(x.dtype), high.to(x.dtype))
+
+
+def _ints(value: int | Sequence[int], n: int, name: str) -> tuple[int, ...]:
+    vals = (value,) * n if isinstance(value, int) else tuple(value)
+    if len(vals) != n or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in vals):
+        raise ValueError(f"{name} must be a positive int or {n} positive ints, got {value!r}")
+    return vals
+
+
+def _floats(value: float | Sequence[float], n: int, name: str, positive: bool = True) -> tuple[float, ...]:
+    vals = (float(value),) * n if isinstance(value, (int, float)) else tuple(float(v) for v in value)
+    if len(vals) != n or not all(math.isfinite(v) and (v > 0 or not positive) for v in vals):
+        raise ValueError(f"{name} must be {'a positive' if positive else 'a finite'} number or {n} of them, got {value!r}")
+    return vals
+
+
+@register_checkpointable("GraspRatioEstimator")
+class GraspRatioEstimator(nn.Module):
+    """log r(S | h, o, P) from point-wise and local occupancy features.
+
+    Args:
+        dof: 4 (h = (x, cos a, sin a), top-down, D = 5) or 6 (h = (x, quat_xyzw), D = 7).
+        feature_dim: C, channels of the encoder's planes.
+        resolution: R, plane cells per side.
+        low, high: workspace bounds of the planes (metres; the encoder's).
+        reduced_dim: C', channels after the per-estimator 1x1 mixing.
+        crop_size, crop_k: 4-DoF crop side (m) and cells per side.
+        box_size, box_k, box_centre: 6-DoF grid in the grasp frame (sides in
+            m, cells per axis, centre; default covers the closing region of
+            the Panda fingers, z in [0, 0.08] from the palm).
+        fingertip_offset: d of the point-wise feature's point c(h).
+        hidden: MLP widths.
+        labelled: theta = [h, S] (True) or theta = h (False).
+        seed: int seed of the initial weights (global RNG untouched).
+    """
+
+    def __init__(
+        self,
+        dof: int,
+        *,
+        feature_dim: int = 32,
+        resolution: int = 40,
+        low: Sequence[float] = WORKSPACE_LOW,
+        high: Sequence[float] = WORKSPACE_HIGH,
+        reduced_dim: int = 16,
+        crop_size: float = 0.08,
+        crop_k: int = 8,
+        box_size: float | Sequence[float] = (0.04, 0.08, 0.08),
+        box_k: int | Sequence[int] = (2, 4, 4),
+        box_centre: Sequence[float] = (0.0, 0.0, 0.04),
+        fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
+        hidden: Sequence[int] = (256, 256),
+        labelled: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        if dof not in (4, 6):
+            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        for name, value in (("feature_dim", feature_dim), ("resolution", resolution), ("reduced_dim", reduced_dim), ("crop_k", crop_k)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+        low_t = _floats(low, 3, "low", positive=False)
+        high_t = _floats(high, 3, "high", positive=False)
+        if not all(h > lo for lo, h in zip(low_t, high_t)):
+            raise ValueError(f"need high > low on every axis, got low={low!r}, high={high!r}")
+        if not (math.isfinite(crop_size) and crop_size > 0):
+            raise ValueError(f"crop_size must be finite and > 0, got {crop_size!r}")
+        box_size_t = _floats(box_size, 3, "box_size")
+        box_k_t = _ints(box_k, 3, "box_k")
+        box_centre_t = _floats(box_centre, 3, "box_centre", positive=False)
+        if not (math.isfinite(fingertip_offset) and fingertip_offset >= 0):
+            raise ValueError(f"fingertip_offset must be finite and >= 0, got {fingertip_offset!r}")
+        hidden_t = tuple(int(w) for w in hidden)
+        if any(w < 1 for w in hidden_t):
+            raise ValueError(f"hidden widths must be >= 1, got {hidden!r}")
+        self._config: dict[str, Any] = {
+            "dof": dof, "feature_dim": feature_dim, "resolution": resolution,
+            "low": list(low_t), "high": list(high_t), "reduced_dim": reduced_dim,
+            "crop_size": float(crop_size), "crop_k": crop_k, "box_size": list(box_size_t),
+            "box_k": list(box_k_t), "box_centre": list(box_centre_t),
+            "fingertip_offset": float(fingertip_offset), "hidden": list(hidden_t),
+            "labelled": bool(labelled), "seed": seed,
+        }
+        self.dof = dof
+        self.labelled = bool(labelled)
+        self.h_dim = 5 if dof == 4 else 7
+        self.theta_dim = self.h_dim + (1 if self.labelled else 0)
+        self.x_event_shape = (3, feature_dim, resolution, resolution)
+        self.reduced_dim = reduced_dim
+        self.resolution = resolution
+        self.x_embedded_features = 3 * reduced_dim * resolution * resolution
+        self.crop_size, self.crop_k = float(crop_size), crop_k
+        self.box_size, self.box_k, self.box_centre = box_size_t, box_k_t, box_centre_t
+        self.fingertip_offset = float(fingertip_offset)
+        self.register_buffer("low", torch.tensor(low_t), persistent=False)
+        self.register_buffer("high", torch.tensor(high_t), persistent=False)
+        local_cells = crop_k * crop_k if dof == 4 else math.prod(box_k_t)
+        pose_features = 3 + (4 if dof == 4 else 9) + (1 if self.labelled else 0)
+        self.in_features = pose_features + reduced_dim * (1 + local_cells)
+        # torch's initialisers draw from the global RNG: fork it, seeded, so
+        # construction is reproducible and leaves the caller's stream alone.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.mix = nn.Conv2d(feature_dim, reduced_dim, kernel_size=1)
+            layers: list[nn.Module] = []
+            width = self.in_features
+            for w in hidden_t:
+                layers += [nn.Linear(width, w), nn.ReLU()]
+                width = w
+            layers.append(nn.Linear(width, 1))
+            self.mlp = nn.Sequential(*layers)
+
+    # ------------------------------------------------------------------ config
+    def get_config(self) -> dict[str, Any]:
+        return dict(self._config)
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> GraspRatioEstimator:
+        cfg = dict(config)
+        return cls(cfg.pop("dof"), **cfg)
+
+    # ----------------------------------------------------------- observation
+    def embed_x(self, x: torch.Tensor) -> torch.Tensor:
+        """Stacked planes (*, 3, C, R, R) -> (*, 3 C' R R), once per observation."""
+        x = check_tensor(x, "x")
+        if x.dim() < 4 or tuple(x.shape[-4:]) != self.x_event_shape:
+            raise ValueError(f"x must have shape (*, {', '.join(map(str, self.x_event_shape))}) (stacked planes), got {tuple(x.shape)}")
+        check_finite(x, "x")
+        batch = x.shape[:-4]
+        flat = x.reshape(-1, *self.x_event_shape[1:]).to(self.mix.weight.dtype)
+        mixed = self.mix(flat)  # (B * 3, C', R, R)
+        return mixed.reshape(*batch, self.x_embedded_features)
+
+    def embedded_planes(self, x_embedded: torch.Tensor) -> FeaturePlanes:
+        """(B, 3 C' R R) -> the reduced FeaturePlanes (B, C', R, R)."""
+        r = self.resolution
+        t = x_embedded.reshape(-1, 3, self.reduced_dim, r, r)
+        return tensor_to_planes(t, self.low, self.high)
+
+    # ----------------------------------------------------------------- grasps
+    def _pose_features(self, h: torch.Tensor) -> torch.Tensor:
+        pos = 2.0 * (h[..., :3] - self.low.to(h.dtype)) / (self.high - self.low).to(h.dtype) - 1.0
+        if self.dof == 4:
+            c, s = h[..., 3], h[..., 4]
+            # Double angle: the Panda is symmetric under a half turn about z.
+            rot = torch.stack([c, s, c * c - s * s, 2 * c * s], dim=-1)
+        else:
+            rot = quat_xyzw_to_matrix(h[..., 3:]).flatten(-2)
+        return torch.cat([pos, rot], dim=-1)
+
+    def features(self, planes: FeaturePlanes, theta: torch.Tensor) -> torch.Tensor:
+        """MLP input for grasps theta (B, M, T) against reduced planes (B, ...) -> (B, M, F)."""
+        h = theta[..., : self.h_dim]
+        x = h[..., :3]
+        psi = planes.sample(grasp_point(h, self.fingertip_offset))  # (B, M, C')
+        if self.dof == 4:
+            local = local_features_s1(planes, x, h[..., 3:5], size=self.crop_size, k=self.crop_k)
+        else:
+            local = local_features_s3(planes, x, h[..., 3:7], size=self.box_size, k=self.box_k, centre=self.box_centre)
+        parts = [self._pose_features(h)]
+        if self.labelled:
+            parts.append(theta[..., self.h_dim :])
+        parts += [psi, local.flatten(2)]
+        return torch.cat(parts, dim=-1)
+
+    def _check_theta(self, theta: torch.Tensor) -> torch.Tensor:
+        theta = check_tensor(theta, "theta")
+        check_last_dim(theta, self.theta_dim, "theta")
+        check_finite(theta, "theta")
+        rot = theta[..., 3 : self.h_dim]
+        norm = rot.norm(dim=-1)
+        tol = 1e-3 if theta.dtype != torch.float64 else 1e-6
+        if bool(((norm - 1.0).abs() > tol).any()):
+            what = "(cos a, sin a)" if self.dof == 4 else "quat_xyzw"
+            raise ValueError(f"theta[..., 3:{self.h_dim}] must be a unit {what}; norms range {float(norm.min()):.4g}..{float(norm.max()):.4g}")
+        return theta
+
+    def forward_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
+        """theta (*a, T), embedded x (*b, E) -> log r (broadcast(*a, *b),)."""
+        theta = self._check_theta(theta)
+        x_embedded = check_tensor(x_embedded, "x_embedded")
+        check_last_dim(x_embedded, self.x_embedded_features, "x_embedded")
+        a, b = theta.shape[:-1], x_embedded.shape[:-1]
+        try:
+            shape = torch.broadcast_shapes(a, b)
+        except RuntimeError as err:
+            raise ValueError(f"theta batch shape {tuple(a)} does not broadcast with x batch shape {tuple(b)}") from err
+        dtype = self.mix.weight.dtype
+        theta = theta.to(dtype)
+        n_obs = math.prod(b)
+        t = theta.expand(*shape, self.theta_dim).reshape(-1, self.theta_dim)
+        if n_obs == 1:
+            planes = self.embedded_planes(x_embedded.reshape(1, -1).to(dtype))
+            out = self.mlp(self.features(planes, t.unsqueeze(0))).reshape(shape)
+            return out
+        # Several observations: group the grasps by observation (each one
+        # appears equally often in a broadcast), evaluate, restore the order.
+        obs_index = torch.arange(n_obs, device=theta.device).reshape(b).expand(shape).reshape(-1)
+        order = torch.argsort(obs_index, stable=True)
+        planes = self.embedded_planes(x_embedded.reshape(n_obs, -1).to(dtype))
+        grouped = t[order].reshape(n_obs, -1, self.theta_dim)
+        out_sorted = self.mlp(self.features(planes, grouped)).reshape(-1)
+        return out_sorted[torch.argsort(order)].reshape(shape)
+
+    def forward(self, theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """theta (*a, T), stacked planes x (*b, 3, C, R, R) -> log r (broadcast(*a, *b),)."""
+        return self.forward_embedded(theta, self.embed_x(x))
+
+
+def grasp_ratio_ensemble(dof: int, n_members: int = 5, *, seed: int = 0, combine: str = "mean_ratio", **kwargs: Any) -> RatioEnsemble:
+    """K :class:`GraspRatioEstimator` members with seeds ``seed, seed + 1, ...``.
+
+    The seed's Ch. 10 uses 5 members and r = mean_k r_k (``"mean_ratio"``).
+    """
+    if isinstance(n_members, bool) or not isinstance(n_members, int) or n_members < 1:
+        raise ValueError(f"n_members must be a positive int, got {n_members!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    return RatioEnsemble([GraspRatioEstimator(dof, seed=seed + k, **kwargs) for k in range(n_members)], combine)

@@ -1,0 +1,230 @@
+"""What a planner sees: depth image(s), intrinsics and camera poses.
+
+:class:`Observation` is a plain, real-robot-friendly container: V depth images
+(float32 metres; missing pixels NaN after validation by
+:func:`bayesgrasp.perception.depth.validate_depth`), their OpenCV intrinsics K
+and camera poses ``T_world_camera``, plus ``T_world_workspace``: where the
+0.3 m workspace cube (the frame the networks were trained in; its origin a
+corner of the cube, table top at z = 0.05) sits in the robot's world frame.
+In simulation the world frame *is* the workspace frame (the default,
+identity).  Grasps are planned in the workspace frame and reported in the
+world frame.
+
+:meth:`Observation.point_cloud` turns it into the network input P with the
+same pipeline as the dataset engine (``bayesgrasp.data.generation``):
+back-project each view, crop to the protocol's volume, drop the table,
+voxel-downsample, merge the views, resample to ``n_points``.
+
+Build one from arrays (:meth:`Observation.from_depth`), from a live simulator
+world (:meth:`Observation.from_world`) or from a stored scene
+(:meth:`Observation.from_scene`, which rebuilds it in a private world).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bayesgrasp.perception.depth import check_intrinsics, check_transform, depth_to_points, validate_depth
+from bayesgrasp.perception.pointcloud import (
+    CROP_HIGH,
+    CROP_LOW,
+    N_POINTS,
+    TABLE_HEIGHT,
+    crop_box,
+    remove_table,
+    resample_points,
+    voxel_downsample,
+)
+from bayesgrasp.rng import NumpySeedLike, numpy_rng
+
+__all__ = ["Observation", "EmptyObservationError"]
+
+
+class EmptyObservationError(ValueError):
+    """No observed point is left inside the workspace crop (nothing to grasp)."""
+
+
+def _invert(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """V depth views of one scene.
+
+    Attributes:
+        depth: (V, H, W) float32 metres, NaN = missing (validated copy).
+        K: (V, 3, 3) float64 intrinsics (one K is broadcast to every view).
+        T_world_camera: (V, 4, 4) float64 camera poses (OpenCV: x right, y down, z forward).
+        T_world_workspace: (4, 4) float64 pose of the workspace frame in the world.
+        metadata: free-form provenance (scene seed, renderer, ...).
+    """
+
+    depth: np.ndarray
+    K: np.ndarray
+    T_world_camera: np.ndarray
+    T_world_workspace: np.ndarray = field(default_factory=lambda: np.eye(4))
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        depth = np.asarray(self.depth) if not isinstance(self.depth, np.ndarray) else self.depth
+        if depth.ndim == 2:
+            depth = depth[None]
+        depth = validate_depth(depth, name="depth")
+        v = depth.shape[0]
+        K = check_intrinsics(self.K, "K").numpy()
+        if K.ndim == 2:
+            K = np.broadcast_to(K, (v, 3, 3)).copy()
+        T = check_transform(self.T_world_camera, "T_world_camera").numpy()
+        if T.ndim == 2:
+            T = T[None]
+        if K.shape[0] != v:
+            raise ValueError(f"K must be (3, 3) or ({v}, 3, 3) for {v} depth view(s), got {K.shape}")
+        if T.shape[0] != v:
+            raise ValueError(f"T_world_camera must be (4, 4) or ({v}, 4, 4) for {v} depth view(s), got {T.shape}")
+        T_ww = check_transform(self.T_world_workspace, "T_world_workspace").numpy()
+        if T_ww.ndim != 2:
+            raise ValueError(f"T_world_workspace must be one (4, 4) transform, got {T_ww.shape}")
+        if not isinstance(self.metadata, dict):
+            raise TypeError(f"metadata must be a dict, got {type(self.metadata).__name__}")
+        object.__setattr__(self, "depth", depth)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "T_world_camera", T)
+        object.__setattr__(self, "T_world_workspace", T_ww)
+
+    # ------------------------------------------------------------ constructors
+    @classmethod
+    def from_depth(
+        cls,
+        depth: np.ndarray | Sequence[np.ndarray],
+        K: np.ndarray,
+        T_world_camera: np.ndarray | Sequence[np.ndarray],
+        *,
+        units: str = "m",
+        T_world_workspace: np.ndarray | None = None,
+        metadata: dict[str, Any] | None = None,
+    ) -> Observation:
+        """From raw camera output: (H, W) or (V, H, W) depth (metres, or ``units="mm"`` uint16)."""
+        d = np.stack([np.asarray(x) for x in depth]) if isinstance(depth, (list, tuple)) else np.asarray(depth)
+        d = validate_depth(d, units=units, name="depth")  # type: ignore[arg-type]
+        T = np.stack([np.asarray(t) for t in T_world_camera]) if isinstance(T_world_camera, (list, tuple)) else T_world_camera
+        return cls(d, K, T, np.eye(4) if T_world_workspace is None else T_world_workspace, dict(metadata or {}))
+
+    @classmethod
+    def from_world(
+        cls,
+        world: Any,
+        T_world_camera: np.ndarray | Sequence[np.ndarray] | None = None,
+        *,
+        intrinsics: Any | None = None,
+        noise: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+        rng: NumpySeedLike | None = None,
+    ) -> Observation:
+        """Render a live :class:`~bayesgrasp.sim.world.World` (world = workspace frame).
+
+        Args:
+            world: the simulator world, objects settled.
+            T_world_camera: one (4, 4) pose or a list; default GIGA's single
+                side view (:func:`bayesgrasp.sim.camera.side_view`).
+            intrinsics: a :class:`~bayesgrasp.sim.camera.CameraIntrinsics`
+                (default the benchmark camera).
+            noise: e.g. :func:`bayesgrasp.sim.noise.dex`, called as
+                ``noise(depth, rng)`` per view; needs ``rng``.
+        """
+        from bayesgrasp.sim.camera import CameraIntrinsics, render, side_view
+
+        K = CameraIntrinsics.benchmark() if intrinsics is None else intrinsics
+        if T_world_camera is None:
+            poses = [side_view()]
+        elif isinstance(T_world_camera, np.ndarray) and T_world_camera.ndim == 2:
+            poses = [T_world_camera]
+        else:
+            poses = list(T_world_camera)
+        if noise is not None and rng is None:
+            raise TypeError("noise needs rng (a numpy Generator or int seed)")
+        gen = numpy_rng(rng) if rng is not None else None
+        depths = []
+        for T in poses:
+            d = render(world, K, T).depth
+            if noise is not None:
+                d = noise(d, gen)
+            depths.append(np.asarray(d, dtype=np.float32))
+        return cls(np.stack(depths), K.K, np.stack(poses), np.eye(4), {"source": "simulation"})
+
+    @classmethod
+    def from_scene(
+        cls,
+        record: Any,
+        T_world_camera: np.ndarray | Sequence[np.ndarray] | None = None,
+        *,
+        intrinsics: Any | None = None,
+        renderer: str = "tiny",
+        noise: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+        rng: NumpySeedLike | None = None,
+    ) -> Observation:
+        """Rebuild a :class:`~bayesgrasp.sim.scenes.SceneRecord` in a private world and render it."""
+        from bayesgrasp.sim.world import World
+
+        with World(renderer=renderer) as world:
+            record.build(world)
+            obs = cls.from_world(world, T_world_camera, intrinsics=intrinsics, noise=noise, rng=rng)
+        obs.metadata.update({"source": "scene", "scene_seed": getattr(record, "seed", None)})
+        return obs
+
+    # ----------------------------------------------------------------- frames
+    @property
+    def n_views(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def T_workspace_world(self) -> np.ndarray:
+        """(4, 4) inverse of ``T_world_workspace``."""
+        return _invert(self.T_world_workspace)
+
+    @property
+    def T_workspace_camera(self) -> np.ndarray:
+        """(V, 4, 4) camera poses in the workspace frame."""
+        return self.T_workspace_world[None] @ self.T_world_camera
+
+    # ------------------------------------------------------------- perception
+    def point_cloud(
+        self,
+        n_points: int = N_POINTS,
+        *,
+        rng: NumpySeedLike,
+        voxel_size: float = 0.003,
+        low: Sequence[float] = CROP_LOW,
+        high: Sequence[float] = CROP_HIGH,
+        table_height: float = TABLE_HEIGHT,
+    ) -> np.ndarray:
+        """The network input P: (n_points, 3) float32 in the workspace frame.
+
+        Raises:
+            EmptyObservationError: no point survives the crop and table removal.
+        """
+        if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
+            raise ValueError(f"voxel_size must be finite and > 0, got {voxel_size!r}")
+        parts = []
+        for d, K, T in zip(self.depth, self.K, self.T_workspace_camera):
+            p = depth_to_points(d, K, T)
+            p, _ = crop_box(p, low, high)
+            p, _ = remove_table(p, table_height)
+            if p.shape[0] == 0:
+                continue
+            if voxel_size is not None:
+                p = voxel_downsample(p, float(voxel_size))
+            parts.append(np.asarray(p, dtype=np.float64))
+        if not parts:
+            raise EmptyObservationError(
+                "no observed point lies inside the workspace crop above the table "
+                f"(low={tuple(low)}, high={tuple(high)}, table z={table_height})"
+            )
+        points = np.concatenate(parts)
+        return resample_points(points, n_points, rng=numpy_rng(rng)).astype(np.float32)

@@ -1,0 +1,283 @@
+"""Plan grasps: MAP of p(h | S = 1, o = 1, P) by the seed's Ch. 10 recipe, plus posterior samples.
+
+``plan(observation, model, generator=...)``:
+
+1. build the :class:`~bayesgrasp.planning.posterior.GraspPosterior` (point
+   cloud, occupancy planes and ratio embeddings computed once);
+2. draw ``n_prior`` = 1800 samples from the occupancy grasp prior and keep
+   the ``k`` = 20 with the highest log posterior;
+3. run batched Riemannian optimisation (:func:`~bayesgrasp.inference.map.find_map`,
+   100 steps by default) from those 20; every start keeps the best point it
+   has seen, its initial point included, so the plan's best value is never
+   below the best of all 1800 prior samples;
+4. rank the starts' results, drop near-duplicates (``min_separation``) and
+   report each as a :class:`PlannedGrasp`: pose in the world frame
+   (``T_world_grasp``, position + quat_xyzw; the grasp/TCP frame of the
+   gripper spec), width (the gripper's opening: the planner does not predict
+   a narrower pre-grasp width), log posterior, log ratio, log prior and
+   p(S = 1 | h, obs) = r(S = 1 | h, obs) p(S = 1 | obs) with p(S = 1 | obs)
+   estimated from prior samples
+   (:meth:`~bayesgrasp.planning.posterior.GraspPosterior.estimate_success_rate`);
+5. optionally (``n_posterior_samples > 0``) draw posterior samples by
+   geodesic HMC with chains started at the optimised points.
+
+Wall times of every stage are in :attr:`GraspPlan.timing`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from bayesgrasp.geometry.rotations import quat_xyzw_angle, quat_xyzw_to_matrix, s1_to_top_down_quat_xyzw
+from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
+from bayesgrasp.inference.map import MAPResult, find_map
+from bayesgrasp.planning.observation import Observation
+from bayesgrasp.planning.posterior import GraspModel, GraspPosterior, SuccessRateEstimate
+from bayesgrasp.rng import SeedLike, torch_generator
+
+__all__ = ["PlannedGrasp", "GraspPlan", "plan", "plan_posterior", "grasp_pose_workspace"]
+
+
+@dataclass(frozen=True)
+class PlannedGrasp:
+    """One planned grasp.
+
+    Attributes:
+        h: (D,) the grasp on R^3 x S^1 (D = 5) or R^3 x S^3 (D = 7), workspace frame.
+        T_world_grasp: (4, 4) grasp (TCP) frame in the world.
+        position: (3,) its translation, world frame, metres.
+        quat_xyzw: (4,) its rotation, world frame.
+        width: gripper opening to use, metres.
+        log_posterior: unnormalised log p(h | S = 1, obs).
+        log_ratio: log r(S = 1 | h, obs).
+        log_prior: log p(h | o = 1, P) (unnormalised when the prior is).
+        success_probability: estimated p(S = 1 | h, obs).
+    """
+
+    h: torch.Tensor
+    T_world_grasp: np.ndarray
+    position: np.ndarray
+    quat_xyzw: np.ndarray
+    width: float
+    log_posterior: float
+    log_ratio: float
+    log_prior: float
+    success_probability: float
+
+
+@dataclass
+class GraspPlan:
+    """Result of :func:`plan`.
+
+    Attributes:
+        grasps: ranked grasps, best first (``grasps[0]`` is the MAP).
+        map_result: the optimiser's full output (all k starts).
+        prior_values: (n_prior,) log posterior of every prior sample drawn
+            for initialisation (the plan's best value is >= their max).
+        success_rate: the p(S = 1 | obs) estimate used.
+        samples: (n, D) posterior samples (HMC), or None.
+        hmc: the sampler's output, or None.
+        timing: seconds per stage ("posterior", "success_rate", "init",
+            "optimise", "hmc", "total").
+        dof: 4 or 6.
+    """
+
+    grasps: list[PlannedGrasp]
+    map_result: MAPResult
+    prior_values: torch.Tensor
+    success_rate: SuccessRateEstimate
+    samples: torch.Tensor | None
+    hmc: HMCResult | None
+    timing: dict[str, float]
+    dof: int
+    posterior: GraspPosterior | None = field(default=None, repr=False)
+
+    @property
+    def best(self) -> PlannedGrasp:
+        return self.grasps[0]
+
+
+def grasp_pose_workspace(h: torch.Tensor) -> torch.Tensor:
+    """T_workspace_grasp: h (*, 5) or (*, 7) -> (*, 4, 4) (float64).
+
+    4-DoF h = (x, cos a, sin a) is the top-down grasp R = Rz(a) Rx(pi).
+    """
+    h = h.detach().to(torch.float64)
+    if h.shape[-1] == 5:
+        q = s1_to_top_down_quat_xyzw(h[..., 3:5])
+    elif h.shape[-1] == 7:
+        q = h[..., 3:7]
+    else:
+        raise ValueError(f"h must have shape (*, 5) or (*, 7), got {tuple(h.shape)}")
+    T = torch.zeros(*h.shape[:-1], 4, 4, dtype=torch.float64)
+    T[..., :3, :3] = quat_xyzw_to_matrix(q)
+    T[..., :3, 3] = h[..., :3]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def _quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
+    from bayesgrasp.geometry.rotations import matrix_to_quat_xyzw
+
+    q = matrix_to_quat_xyzw(torch.as_tensor(R, dtype=torch.float64)).numpy()
+    return q if q[3] >= 0 else -q  # w >= 0: one canonical sign for reports
+
+
+def _distinct(points: torch.Tensor, dof: int, min_position: float, min_angle: float) -> list[int]:
+    """Greedy: indices of ranked points at least min_position (m) or min_angle (rad) from all kept."""
+    kept: list[int] = []
+    for i in range(points.shape[0]):
+        far = True
+        for j in kept:
+            dpos = float((points[i, :3] - points[j, :3]).norm())
+            if dof == 4:
+                dang = float(torch.arccos(torch.clamp((points[i, 3:5] * points[j, 3:5]).sum(), -1.0, 1.0)))
+            else:
+                dang = float(quat_xyzw_angle(points[i, 3:7], points[j, 3:7]))
+            if dpos < min_position and dang < min_angle:
+                far = False
+                break
+        if far:
+            kept.append(i)
+    return kept
+
+
+def plan_posterior(
+    posterior: GraspPosterior,
+    *,
+    generator: SeedLike,
+    n_prior: int = 1800,
+    k: int = 20,
+    steps: int = 100,
+    method: str = "adam",
+    step_sizes: float | Sequence[float] | None = None,
+    normalize: bool = False,
+    n_alternatives: int = 5,
+    min_separation: tuple[float, float] = (0.01, 0.2),
+    n_success_samples: int = 2000,
+    n_posterior_samples: int = 0,
+    hmc_step_size: float | Sequence[float] = (0.004, 0.01),
+    hmc_leapfrog: int = 20,
+    hmc_burn_in: int = 100,
+    extra_timing: dict[str, float] | None = None,
+) -> GraspPlan:
+    """MAP + ranked alternatives + optional HMC samples for a ready :class:`GraspPosterior`.
+
+    Args:
+        posterior: the grasp posterior of one observation.
+        generator: the only randomness (prior draws, HMC).
+        n_prior, k, steps: the seed's 1800 / 20 / 100.
+        method, step_sizes, normalize: see :func:`~bayesgrasp.inference.map.find_map`;
+            the default is Riemannian Adam with learning rates 0.008 m and
+            0.005 rad (the seed's step sizes), whose steps do not scale with
+            the magnitude of the learned log ratio (raw-gradient "gd" does).
+        n_alternatives: grasps reported (distinct ones, best first).
+        min_separation: (metres, radians): two results closer than both are
+            the same grasp.
+        n_success_samples: prior samples for p(S = 1 | obs).
+        n_posterior_samples: HMC samples in total (0: none); the chains start
+            at the k optimised points, ``ceil(n / k)`` kept per chain.
+        hmc_step_size, hmc_leapfrog, hmc_burn_in: sampler settings (per
+            factor: position m, rotation rad).
+    """
+    if not isinstance(posterior, GraspPosterior):
+        raise TypeError(f"posterior must be a GraspPosterior, got {type(posterior).__name__}")
+    for name, value, low in (("n_prior", n_prior, 1), ("k", k, 1), ("steps", steps, 0), ("n_alternatives", n_alternatives, 1),
+                             ("n_success_samples", n_success_samples, 2), ("n_posterior_samples", n_posterior_samples, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    if k > n_prior:
+        raise ValueError(f"k ({k}) must not exceed n_prior ({n_prior})")
+    t_total = time.perf_counter()
+    timing: dict[str, float] = dict(extra_timing or {})
+    g = torch_generator(generator)
+    post = posterior.posterior
+
+    t = time.perf_counter()
+    success = posterior.estimate_success_rate(n_success_samples, generator=g)
+    timing["success_rate"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    theta0 = post.sample_prior(n_prior, generator=g)
+    with torch.no_grad():
+        prior_values = post.log_prob(theta0)
+    init = theta0[torch.topk(prior_values, k).indices]
+    timing["init"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes, normalize=normalize) if method != "cg" \
+        else find_map(post, init, method="cg", steps=steps)
+    timing["optimise"] = time.perf_counter() - t
+
+    keep = _distinct(result.points, posterior.dof, *min_separation)[:n_alternatives]
+    pts = result.points[keep]
+    with torch.no_grad():
+        log_r = posterior.log_ratio(pts, 1.0)
+        log_p = posterior.log_prior(pts)
+    p_succ = posterior.success_probability(pts, success.success_rate) if math.isfinite(success.success_rate) \
+        else torch.full((len(keep),), float("nan"))
+    T_ws = grasp_pose_workspace(pts).numpy()
+    grasps = []
+    for i, idx in enumerate(keep):
+        T_world_grasp = posterior.T_world_workspace @ T_ws[i]
+        grasps.append(PlannedGrasp(
+            h=pts[i].clone(),
+            T_world_grasp=T_world_grasp,
+            position=T_world_grasp[:3, 3].copy(),
+            quat_xyzw=_quat_xyzw_from_matrix(T_world_grasp[:3, :3]),
+            width=posterior.max_opening,
+            log_posterior=float(result.values[idx]),
+            log_ratio=float(log_r[i]),
+            log_prior=float(log_p[i]),
+            success_probability=float(p_succ[i]),
+        ))
+
+    samples = hmc_result = None
+    if n_posterior_samples > 0:
+        t = time.perf_counter()
+        finite = torch.isfinite(result.values)
+        chains = result.points[finite]
+        per_chain = math.ceil(n_posterior_samples / chains.shape[0])
+        sampler = GeodesicHMC(post, hmc_step_size, hmc_leapfrog)
+        hmc_result = sampler.sample(chains, per_chain, burn_in=hmc_burn_in, generator=g)
+        samples = hmc_result.samples.reshape(-1, chains.shape[-1])[:n_posterior_samples]
+        timing["hmc"] = time.perf_counter() - t
+    timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
+    return GraspPlan(grasps, result, prior_values, success, samples, hmc_result, timing, posterior.dof, posterior)
+
+
+def plan(
+    observation: Observation | np.ndarray | torch.Tensor,
+    model: GraspModel,
+    *,
+    generator: SeedLike,
+    prior_sampler: str = "rejection",
+    **options: Any,
+) -> GraspPlan:
+    """Plan grasps for one observation with a trained :class:`GraspModel`.
+
+    Args:
+        observation: depth view(s) + K + T_world_camera, or an (N, 3) point
+            cloud in the workspace frame.
+        model: occupancy network + ratio ensemble + prior settings.
+        generator: int seed or torch.Generator; the only randomness (the
+            point-cloud resampling seed is drawn from it too).
+        prior_sampler: "rejection" (exact) or "hmc" for the prior draws.
+        **options: see :func:`plan_posterior` (n_prior, k, steps, method,
+            n_alternatives, n_posterior_samples, ...).
+
+    Returns:
+        :class:`GraspPlan` with ranked grasps (world frame) and timings.
+    """
+    g = torch_generator(generator)
+    t = time.perf_counter()
+    cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))
+    posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler)
+    return plan_posterior(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)

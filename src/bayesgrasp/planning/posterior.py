@@ -1,0 +1,380 @@
+"""The grasp posterior of one observation: p(h | S = 1, o = 1, P) ~ r(S = 1 | h, o, P) p(h | o = 1, P).
+
+:class:`GraspModel` bundles what a planner needs (one checkpoint): the
+occupancy network, a ratio estimator or ensemble over h
+(:mod:`bayesgrasp.nre.grasp_estimators`), the DoF, the prior's workspace box
+and fingertip offset, and the gripper opening.  :class:`GraspPosterior`
+encodes one observation once (point cloud -> feature planes -> every
+member's embedding) and exposes the :class:`~bayesgrasp.inference.posterior.Posterior`
+that MAP, HMC and the benchmark consume.
+
+Why a ratio trained on proposal data still gives the posterior under the stated prior
+-------------------------------------------------------------------------------------
+Data are (h_i, S_i, obs_i) with h ~ q(h | obs) (a proposal, e.g. mixed with
+surface-normal grasps or a previous round's posterior) and S ~ p(S | h, obs),
+the simulator, which does not care who proposed h.  The stated prior is
+p(h | obs) (here the occupancy prior).  For any function f,
+
+    E_{q(h|obs) p(S|h,obs)} [ w(h) f(h, S) ] = E_{p(h|obs) p(S|h,obs)} [ f(h, S) ],
+    w(h) = p(h | obs) / q(h | obs),
+
+as long as q > 0 wherever p > 0.  The labelled NRE loss
+(:class:`~bayesgrasp.nre.losses.LabelledNRELoss`) is a sum of such
+expectations - the joint term over (h, S, obs) and the negative term over
+(h', S, obs) with h' another grasp of the same scene, weighted by w(h) w(h')
+- so with the importance weights its expectation, and hence its minimiser,
+is the loss one would have on prior data.  The Bayes-optimal classifier of
+prior data has logit
+
+    log r(S | h, obs) = log p(S | h, obs) - log p_p(S | obs),
+    p_p(S | obs) = integral p(S | h, obs) p(h | obs) dh,
+
+and therefore
+
+    r(S = 1 | h, obs) p(h | obs) = p(S = 1 | h, obs) p(h | obs) / p_p(S = 1 | obs) = p(h | S = 1, obs)
+
+exactly, for the stated prior p.  What the weights buy, concretely: with the
+labelled loss and within-scene negatives, q(h | obs) appears in both the
+joint and the negative pairs, so an *unweighted* fit on q-data has the optimum
+log p(S | h, obs) - log p_q(S | obs): the same function of h up to a constant,
+hence the same posterior shape, but calibrated to the proposal (E_p[r] =
+p_p(S) / p_q(S) != 1, and r p_p(S) is then not p(S | h)).  The weighted fit is
+calibrated to the stated prior (E_p[r(S | h)] = 1), which the success
+probabilities below and any mixing of rounds or proposals rely on; with
+finite capacity it also spends its accuracy where the prior, not the
+proposal, puts mass.  ``tests/planning/test_posterior.py`` checks the loss
+identity above directly, trains a small classifier on q-data of an analytic
+1-D problem with the weights and compares the implied posterior and
+E_p[r] with the exact ones (and, marked slow, shows the unweighted fit's
+constant is p_p(S) / p_q(S)).
+
+Estimating p(S = 1 | h, obs)
+----------------------------
+The ratio alone does not fix the success probability: p(S = 1 | h, obs) =
+r(S = 1 | h, obs) p(S = 1 | obs).  The marginal p(S = 1 | obs) is, by
+definition, the prior mean of p(S = 1 | h, obs); but E_prior[r(S | h)] = 1 for
+each S, so it cannot be read off r(S = 1 | .) alone.  A labelled estimator
+also gives r(S = 0 | h), and for every h, r(1 | h) p + r(0 | h) (1 - p) = 1
+at the true p = p(S = 1 | obs).  :meth:`GraspPosterior.estimate_success_rate`
+solves this identity in the least-squares sense over prior samples,
+
+    p = sum_i (r1_i - r0_i)(1 - r0_i) / sum_i (r1_i - r0_i)^2,   clipped to [0, 1],
+
+and reports p(S = 1 | h, obs) = r1 p / (r1 p + r0 (1 - p)) (a probability for
+any learned ratios; equal to r1 p when the identity holds).  It also reports
+the prior mean of that p(S = 1 | h, obs), which equals p for calibrated
+ratios - a cheap self-check.  An unlabelled estimator (theta = h) needs the
+marginal from elsewhere: pass ``success_rate`` (e.g. the training data's
+positive rate under the prior), and p(S = 1 | h) = min(1, r p).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from bayesgrasp.distributions.occupancy_prior import (
+    PANDA_FINGERTIP_OFFSET,
+    OccupancyGraspPrior,
+    OccupancyPointPrior,
+    network_log_occupancy,
+)
+from bayesgrasp.geometry.manifolds import Manifold
+from bayesgrasp.inference.posterior import Posterior
+from bayesgrasp.nre.checkpoint import module_from_config, module_to_config, register_checkpointable
+from bayesgrasp.nre.grasp_estimators import planes_to_tensor
+from bayesgrasp.nre.losses import LabelledNRELoss
+from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, N_POINTS
+from bayesgrasp.planning.observation import Observation
+from bayesgrasp.rng import NumpySeedLike, SeedLike, torch_generator
+
+__all__ = ["GraspModel", "GraspPosterior", "SuccessRateEstimate"]
+
+
+@register_checkpointable("GraspModel")
+class GraspModel(nn.Module):
+    """Occupancy network + ratio (ensemble) + prior settings: everything ``plan`` needs.
+
+    Args:
+        occupancy: a :class:`~bayesgrasp.perception.occupancy.ConvOccupancyNetwork`
+            (``encode(points (1, N, 3)) -> FeaturePlanes``, ``log_occupancy``).
+        ratio: a :class:`~bayesgrasp.nre.grasp_estimators.GraspRatioEstimator`
+            or a :class:`~bayesgrasp.nre.ensembles.RatioEnsemble` of them
+            (``embed_x`` / ``forward_embedded`` on stacked planes).
+        dof: 4 or 6; must match the ratio's.
+        labelled: the ratio's theta is [h, S] (True) or h (False).
+        prior_low, prior_high: box of the prior's point (the fingertip centre), m.
+        fingertip_offset: d of that point along the grasp frame's +z, m.
+        n_points: size of the point cloud P.
+        max_opening: gripper opening reported as each grasp's width, m.
+        success_rate: p(S = 1 | obs) for unlabelled ratios (else None).
+    """
+
+    def __init__(
+        self,
+        occupancy: nn.Module,
+        ratio: nn.Module,
+        dof: int,
+        *,
+        labelled: bool = True,
+        prior_low: Sequence[float] = CROP_LOW,
+        prior_high: Sequence[float] = CROP_HIGH,
+        fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
+        n_points: int = N_POINTS,
+        max_opening: float = 0.08,
+        success_rate: float | None = None,
+    ) -> None:
+        super().__init__()
+        if dof not in (4, 6):
+            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        for name, mod in (("occupancy", occupancy), ("ratio", ratio)):
+            if not isinstance(mod, nn.Module):
+                raise TypeError(f"{name} must be an nn.Module, got {type(mod).__name__}")
+        if not callable(getattr(occupancy, "encode", None)) or not callable(getattr(occupancy, "log_occupancy", None)):
+            raise TypeError("occupancy needs encode(points) and log_occupancy(planes, x) (a ConvOccupancyNetwork)")
+        if not callable(getattr(ratio, "embed_x", None)) or not callable(getattr(ratio, "forward_embedded", None)):
+            raise TypeError("ratio needs embed_x and forward_embedded (a GraspRatioEstimator or RatioEnsemble of them)")
+        members = list(getattr(ratio, "members", [ratio]))
+        for m in members:
+            if getattr(m, "dof", dof) != dof:
+                raise ValueError(f"ratio estimator has dof {m.dof}, the model {dof}")
+            if getattr(m, "labelled", labelled) != labelled:
+                raise ValueError(f"ratio estimator has labelled={m.labelled}, the model labelled={labelled}")
+        if len(prior_low) != 3 or len(prior_high) != 3 or not all(h > lo for lo, h in zip(prior_low, prior_high)):
+            raise ValueError(f"prior_low/prior_high must be 3 numbers each with high > low, got {prior_low!r}, {prior_high!r}")
+        if not (math.isfinite(fingertip_offset) and fingertip_offset >= 0):
+            raise ValueError(f"fingertip_offset must be finite and >= 0, got {fingertip_offset!r}")
+        if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 1:
+            raise ValueError(f"n_points must be a positive int, got {n_points!r}")
+        if not (math.isfinite(max_opening) and max_opening > 0):
+            raise ValueError(f"max_opening must be finite and > 0, got {max_opening!r}")
+        if success_rate is not None and not (0.0 < float(success_rate) <= 1.0):
+            raise ValueError(f"success_rate must be in (0, 1] or None, got {success_rate!r}")
+        if not labelled and success_rate is None:
+            raise ValueError("an unlabelled ratio (theta = h) needs success_rate = p(S = 1 | obs) to report p(S = 1 | h)")
+        self.occupancy = occupancy
+        self.ratio = ratio
+        self.dof = dof
+        self.labelled = bool(labelled)
+        self.prior_low = tuple(float(v) for v in prior_low)
+        self.prior_high = tuple(float(v) for v in prior_high)
+        self.fingertip_offset = float(fingertip_offset)
+        self.n_points = n_points
+        self.max_opening = float(max_opening)
+        self.success_rate = None if success_rate is None else float(success_rate)
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "occupancy": module_to_config(self.occupancy),
+            "ratio": module_to_config(self.ratio),
+            "dof": self.dof,
+            "labelled": self.labelled,
+            "prior_low": list(self.prior_low),
+            "prior_high": list(self.prior_high),
+            "fingertip_offset": self.fingertip_offset,
+            "n_points": self.n_points,
+            "max_opening": self.max_opening,
+            "success_rate": self.success_rate,
+        }
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> GraspModel:
+        cfg = dict(config)
+        occ = module_from_config(cfg.pop("occupancy"))
+        ratio = module_from_config(cfg.pop("ratio"))
+        return cls(occ, ratio, cfg.pop("dof"), **cfg)
+
+
+@dataclass(frozen=True)
+class SuccessRateEstimate:
+    """p(S = 1 | obs) from the ratio (module docstring).
+
+    Attributes:
+        success_rate: p, the least-squares solution of r1 p + r0 (1 - p) = 1
+            (or the given ``success_rate`` for unlabelled ratios).
+        prior_mean: the prior mean of the reported p(S = 1 | h, obs); equals
+            ``success_rate`` for calibrated ratios.
+        residual: root-mean-square of r1 p + r0 (1 - p) - 1 over the samples
+            (0 for exact ratios; NaN for unlabelled ratios).
+        n: prior samples used.
+    """
+
+    success_rate: float
+    prior_mean: float
+    residual: float
+    n: int
+
+
+class GraspPosterior:
+    """p(h | S = 1, o = 1, P) for one observation, built from its parts.
+
+    Args:
+        prior: density over h with ``log_prob`` and ``sample(shape, generator)``
+            (usually :class:`~bayesgrasp.distributions.occupancy_prior.OccupancyGraspPrior`).
+        log_ratio_fn: ``(h (*, D), S) -> log r(S | h, obs) (*,)`` for S in
+            {0, 1} (S = 0 may raise for unlabelled ratios).
+        manifold: R^3 x S^1 or R^3 x S^3.
+        dof: 4 or 6.
+        T_world_workspace: (4, 4) workspace pose in the world (reports).
+        max_opening: reported grasp width, m.
+        labelled: whether ``log_ratio_fn`` can evaluate S = 0.
+        success_rate: p(S = 1 | obs) to use instead of the estimate (needed
+            when not ``labelled``).
+        points: (N, 3) the point cloud used, if any (for figures).
+    """
+
+    def __init__(
+        self,
+        prior: Any,
+        log_ratio_fn: Callable[[torch.Tensor, float], torch.Tensor],
+        manifold: Manifold,
+        dof: int,
+        *,
+        T_world_workspace: np.ndarray | None = None,
+        max_opening: float = 0.08,
+        labelled: bool = True,
+        success_rate: float | None = None,
+        points: torch.Tensor | None = None,
+        chunk_size: int | None = 4096,
+    ) -> None:
+        if dof not in (4, 6):
+            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        if manifold.ambient_dim != (5 if dof == 4 else 7):
+            raise ValueError(f"manifold {manifold.name} does not match dof {dof}")
+        if not callable(log_ratio_fn):
+            raise TypeError("log_ratio_fn must be callable (h, S) -> log r")
+        if not labelled and success_rate is None:
+            raise ValueError("an unlabelled ratio needs success_rate")
+        self.prior = prior
+        self.log_ratio_fn = log_ratio_fn
+        self.manifold = manifold
+        self.dof = dof
+        self.T_world_workspace = np.eye(4) if T_world_workspace is None else np.asarray(T_world_workspace, dtype=np.float64)
+        self.max_opening = float(max_opening)
+        self.labelled = bool(labelled)
+        self.success_rate = success_rate
+        self.points = points
+        self.planes: Any | None = None  # the encoded observation, when built from a model
+        self.posterior = Posterior(prior, lambda h: log_ratio_fn(h, 1.0), manifold, chunk_size=chunk_size)
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def from_model(
+        cls,
+        model: GraspModel,
+        observation: Observation | np.ndarray | torch.Tensor,
+        *,
+        rng: NumpySeedLike,
+        prior_sampler: str = "rejection",
+        hmc_options: dict[str, Any] | None = None,
+    ) -> GraspPosterior:
+        """Encode ``observation`` once and assemble prior + ratio.
+
+        Args:
+            model: the networks and settings.
+            observation: an :class:`Observation`, or a ready point cloud (N, 3)
+                in the workspace frame.
+            rng: seed of the point-cloud resampling.
+            prior_sampler: "rejection" (exact) or "hmc" for prior draws.
+        """
+        if not isinstance(model, GraspModel):
+            raise TypeError(f"model must be a GraspModel, got {type(model).__name__}")
+        T_ww = np.eye(4)
+        if isinstance(observation, Observation):
+            points_np = observation.point_cloud(model.n_points, rng=rng)
+            T_ww = observation.T_world_workspace
+        elif isinstance(observation, (np.ndarray, torch.Tensor)):
+            points_np = np.asarray(observation.detach().cpu() if isinstance(observation, torch.Tensor) else observation)
+            if points_np.ndim != 2 or points_np.shape[1] != 3 or not np.isfinite(points_np).all():
+                raise ValueError(f"observation as points must be a finite (N, 3) array, got shape {points_np.shape}")
+        else:
+            raise TypeError(f"observation must be an Observation or an (N, 3) point cloud, got {type(observation).__name__}")
+        dtype = next(model.occupancy.parameters()).dtype
+        points = torch.as_tensor(points_np, dtype=dtype)
+        with torch.no_grad():
+            planes = model.occupancy.encode(points[None])
+            x_emb = model.ratio.embed_x(planes_to_tensor(planes))[0].detach()
+        planes = planes.map(lambda p: p.detach())
+        point_prior = OccupancyPointPrior(
+            network_log_occupancy(model.occupancy, planes), model.prior_low, model.prior_high,
+            sampler=prior_sampler, hmc_options=hmc_options,
+        )
+        prior = OccupancyGraspPrior(point_prior, model.dof, fingertip_offset=model.fingertip_offset)
+        ratio = model.ratio
+        labelled = model.labelled
+
+        def log_ratio_fn(h: torch.Tensor, success: float) -> torch.Tensor:
+            if labelled:
+                theta = LabelledNRELoss.join(h.to(dtype), float(success))
+            elif success == 1.0:
+                theta = h.to(dtype)
+            else:
+                raise ValueError("an unlabelled ratio only evaluates S = 1")
+            return ratio.forward_embedded(theta, x_emb).to(h.dtype)
+
+        post = cls(
+            prior, log_ratio_fn, prior.manifold, model.dof, T_world_workspace=T_ww,
+            max_opening=model.max_opening, labelled=labelled, success_rate=model.success_rate, points=points,
+        )
+        post.planes = planes
+        return post
+
+    # ---------------------------------------------------------------- density
+    def log_prob(self, h: torch.Tensor) -> torch.Tensor:
+        """Unnormalised log p(h | S = 1, obs): (*, D) -> (*,)."""
+        return self.posterior.log_prob(h)
+
+    def log_prior(self, h: torch.Tensor) -> torch.Tensor:
+        """log p(h | o = 1, P): (*, D) -> (*,)."""
+        return self.prior.log_prob(h)
+
+    def log_ratio(self, h: torch.Tensor, success: float = 1.0) -> torch.Tensor:
+        """log r(S | h, obs): (*, D) -> (*,)."""
+        self.manifold.check_point(h, "h")
+        return self.log_ratio_fn(h, success)
+
+    # ------------------------------------------------------- success estimate
+    def estimate_success_rate(self, n: int = 2000, *, generator: SeedLike) -> SuccessRateEstimate:
+        """p(S = 1 | obs) from ``n`` prior samples (module docstring)."""
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise ValueError(f"n must be an int >= 2, got {n!r}")
+        h = self.posterior.sample_prior(n, generator=torch_generator(generator))
+        with torch.no_grad():
+            r1 = torch.exp(self.log_ratio(h, 1.0).to(torch.float64))
+            if not self.labelled:
+                p = float(self.success_rate)  # type: ignore[arg-type]
+                return SuccessRateEstimate(p, float((r1 * p).clamp(max=1.0).mean()), float("nan"), n)
+            r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
+        if self.success_rate is not None:
+            p = float(self.success_rate)
+        else:
+            d = r1 - r0
+            denom = float((d * d).sum())
+            p = float((d * (1.0 - r0)).sum()) / denom if denom > 0 else float("nan")
+            p = min(max(p, 0.0), 1.0) if math.isfinite(p) else float("nan")
+        ps = self._normalised_success(r1, r0, p)
+        residual = float(torch.sqrt(((r1 * p + r0 * (1 - p) - 1.0) ** 2).mean()))
+        return SuccessRateEstimate(p, float(ps.mean()), residual, n)
+
+    @staticmethod
+    def _normalised_success(r1: torch.Tensor, r0: torch.Tensor, p: float) -> torch.Tensor:
+        num = r1 * p
+        den = num + r0 * (1.0 - p)
+        return torch.where(den > 0, num / den.clamp_min(1e-300), torch.zeros_like(num))
+
+    def success_probability(self, h: torch.Tensor, success_rate: float) -> torch.Tensor:
+        """p(S = 1 | h, obs) given p(S = 1 | obs) = ``success_rate``: (*, D) -> (*,) in [0, 1]."""
+        if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
+            raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
+        with torch.no_grad():
+            r1 = torch.exp(self.log_ratio(h, 1.0).to(torch.float64))
+            if not self.labelled:
+                return (r1 * success_rate).clamp(max=1.0)
+            r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
+        return self._normalised_success(r1, r0, float(success_rate))

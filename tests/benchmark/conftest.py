@@ -1,0 +1,58 @@
+"""Analytic scenes shared by the benchmark tests: a box on the table rendered by exact ray casting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayesgrasp.benchmark.planner import Observation
+from bayesgrasp.perception.depth import Box, Plane, raycast_depth
+from bayesgrasp.sim.camera import CameraIntrinsics, benchmark_views
+
+
+def box_observation(box: Box, views: list[np.ndarray] | None = None, scale: float = 0.5) -> Observation:
+    """Observation of ``box`` on the table (z = 0.05) from the benchmark's views at ``scale`` x 640x480."""
+    intr = CameraIntrinsics.benchmark().scaled(scale)
+    views = benchmark_views() if views is None else views
+    w, h = intr.shape[1], intr.shape[0]
+    depths = np.stack([raycast_depth([Plane(), box], intr.K, T, w, h)[0] for T in views])
+    return Observation(depths, intr.K, np.stack(views))
+
+
+@pytest.fixture(scope="session")
+def render_box():
+    """:func:`box_observation` as a fixture (test modules cannot import conftest under importlib mode)."""
+    return box_observation
+
+
+@pytest.fixture(scope="session")
+def thin_box() -> Box:
+    """A 3 x 10 x 6 cm box (narrow along its x axis) at the workspace centre, yaw 0.4 rad."""
+    return Box((0.15, 0.15, 0.05 + 0.03), (0.03, 0.10, 0.06), 0.4)
+
+
+@pytest.fixture(scope="session")
+def thin_box_observation(thin_box: Box) -> Observation:
+    return box_observation(thin_box)
+
+
+@pytest.fixture(scope="session")
+def sim_single_block():
+    """A simulated single-block scene (blocks set, seed 0) with six half-resolution benchmark views.
+
+    Returns a factory ``make() -> (world, gripper, observation)``; the caller closes the world.
+    """
+    pytest.importorskip("pybullet")
+    from bayesgrasp.sim import World, blocks, generate_scene, render
+    from bayesgrasp.sim.gripper import Gripper, PandaHand
+
+    def make(seed: int = 0):
+        world = World()
+        generate_scene("single", seed, blocks(), mode="eval", world=world)
+        gripper = Gripper(world, PandaHand())
+        intr = CameraIntrinsics.benchmark().scaled(0.5)
+        views = benchmark_views()
+        depths = np.stack([render(world, intr, T).depth for T in views])
+        return world, gripper, Observation(depths, intr.K, np.stack(views))
+
+    return make

@@ -1,0 +1,187 @@
+"""Generation: scene -> observation -> labelled grasps; determinism; recorded densities; occupancy."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bayesgrasp.data.generation import (
+    SHIPPED_CONFIGS,
+    derive_seed,
+    generate_shard,
+    load_config,
+    occupancy_labels,
+    reason_names,
+)
+from bayesgrasp.data.proposals import ProposalContext, build_proposal
+from bayesgrasp.sim.objects import blocks, block_shape
+from bayesgrasp.sim.scenes import SceneRecord
+from bayesgrasp.sim.world import World
+
+#: Tiny but real: 64x48 images, block objects, a mixture proposal.
+TINY = {
+    "name": "tiny",
+    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
+    "camera": {"preset": "benchmark", "scale": 0.1},
+    "point_cloud": {"n_points": 128},
+    "proposal": {"type": "mixture", "weights": [0.3, 0.7],
+                 "components": [{"type": "uniform"}, {"type": "surface"}]},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg() -> dict:
+    return load_config(TINY)
+
+
+@pytest.fixture(scope="module")
+def shard(tiny_cfg):
+    return generate_shard(tiny_cfg, (3, 5), 12)
+
+
+def test_shipped_configs_load_and_validate() -> None:
+    kinds = {}
+    for name in SHIPPED_CONFIGS:
+        cfg = load_config(name)
+        assert cfg["name"] == name
+        kinds[name] = cfg["scene"]["kind"]
+    assert kinds == {"single_depth": "single", "single_tsdf": "single", "packed_depth": "packed",
+                     "occupancy": "packed"}
+    assert load_config("single_tsdf")["tsdf"]["resolution"] == 40
+    assert load_config("occupancy")["occupancy"]["n_points"] > 0
+    assert load_config("packed_depth")["views"] == "side"
+
+
+def test_bad_configs_are_refused_by_name(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_config({**TINY, "colour": 1})
+    with pytest.raises(ValueError, match="scene.kind"):
+        load_config(TINY, {"scene": {"kind": "heap"}})
+    with pytest.raises(ValueError, match="dof"):
+        load_config(TINY, {"dof": 4})  # the mixture is 6-DoF
+    with pytest.raises(ValueError, match="needs surface points"):
+        load_config({**TINY, "point_cloud": None})
+    with pytest.raises(ValueError, match="config must be"):
+        load_config(str(tmp_path / "missing.json"))
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(TINY))
+    assert load_config(p) == load_config(TINY)
+
+
+def test_derive_seed_streams() -> None:
+    assert derive_seed(0, 1) == derive_seed(0, 1)
+    assert len({derive_seed(s, k) for s in range(20) for k in range(5)}) == 100
+    with pytest.raises(ValueError, match="seed"):
+        derive_seed(-1, 0)
+
+
+def test_shard_arrays_and_rows(shard, tiny_cfg) -> None:
+    a = shard.arrays
+    assert a["scene_seed"].tolist() == [3, 4]
+    assert a["depth"].shape == (2, 1, 48, 64) and a["depth"].dtype == np.float32
+    assert a["T_world_camera"].shape == (2, 1, 4, 4) and a["K"].shape == (2, 3, 3)
+    assert a["points"].shape == (2, 128, 3) and a["normals"].shape == (2, 128, 3)
+    g = len(a["label"])
+    assert g == 24 == shard.counts["grasps"]
+    assert a["position"].shape == (g, 3) and a["quat_xyzw"].shape == (g, 4)
+    np.testing.assert_allclose(np.linalg.norm(a["quat_xyzw"], axis=1), 1.0, atol=1e-9)
+    assert a["grasp_seed"].tolist() == [3] * 12 + [4] * 12
+    assert set(a["proposal"].tolist()) == {"mixture"}
+    names = reason_names()
+    assert ((a["reason"] == names.index("success")) == a["label"]).all()
+    assert shard.counts["positives"] == int(a["label"].sum())
+    assert sum(shard.counts[f"reason_{r}"] for r in names) == g
+    for i, seed in enumerate(a["scene_seed"]):
+        rec = SceneRecord.from_json(a["scene_json"][i])
+        assert rec.seed == seed and rec.kind == "packed" and len(rec.objects) == a["n_objects"][i]
+    # Depth sees the scene: objects stand above the table, nearer to the side camera than the far table.
+    assert (a["depth"] > 0).mean() > 0.5
+
+
+def test_recorded_log_q_is_the_proposal_density_at_h(shard, tiny_cfg) -> None:
+    """Any later estimator can recompute q(h) from the stored observation and correct for it."""
+    a = shard.arrays
+    prop = build_proposal(tiny_cfg["proposal"])
+    for i in range(2):
+        rows = a["grasp_scene"] == i
+        n = a["normals"][i].astype(np.float64)
+        ctx = ProposalContext(a["points"][i].astype(np.float64), n / np.linalg.norm(n, axis=1, keepdims=True))
+        h = torch.from_numpy(np.concatenate([a["position"][rows], a["quat_xyzw"][rows]], 1))
+        torch.testing.assert_close(prop.log_prob(h, ctx), torch.from_numpy(a["log_q"][rows]))
+
+
+def test_same_seeds_same_arrays_in_any_order(shard, tiny_cfg) -> None:
+    # Scene 4 generated alone, after another scene ran in this process, equals its rows in shard (3, 5).
+    generate_shard(tiny_cfg, (7, 8), 5)
+    alone = generate_shard(tiny_cfg, (4, 5), 12).arrays
+    rows = shard.arrays["grasp_scene"] == 1
+    for k in ("position", "quat_xyzw", "label", "width", "reason", "log_q"):
+        np.testing.assert_array_equal(alone[k], shard.arrays[k][rows], err_msg=k)
+    for k in ("depth", "points", "normals", "scene_json"):
+        np.testing.assert_array_equal(alone[k][0], shard.arrays[k][1], err_msg=k)
+
+
+def test_occupancy_labels_against_a_known_block(tmp_path) -> None:
+    objs = blocks(tmp_path)
+    entry = next(e for e in objs if block_shape(e) == ("box", 0.05, 0.05, 0.05))
+    with World() as w:
+        body = w.load_urdf(entry.urdf, (0.15, 0.15, 0.1))
+        pts = np.array([[0.15, 0.15, 0.1],      # centre
+                        [0.17, 0.17, 0.12],     # 5 mm inside a corner region
+                        [0.15, 0.15, 0.1255],   # 0.5 mm above the top face
+                        [0.181, 0.15, 0.1],     # 6 mm beside a face
+                        [0.15, 0.15, 0.124]])   # 1 mm below the top face
+        got = occupancy_labels(w, [body], pts)
+    assert got.tolist() == [True, True, False, False, True]
+    with pytest.raises(ValueError, match="points"):
+        occupancy_labels(None, [], np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("name", ["occupancy"])
+def test_tsdf_and_occupancy_observations(name) -> None:
+    cfg = load_config(name, {"scene": {"objects": "blocks", "n_objects": 2}, "camera": {"scale": 0.1},
+                             "point_cloud": {"n_points": 64}, "tsdf": {"resolution": 16},
+                             "occupancy": {"n_points": 512}})
+    a = generate_shard(cfg, (0, 1), 4).arrays
+    assert a["tsdf"].shape == (1, 16, 16, 16) and a["tsdf"].dtype == np.float32
+    assert a["tsdf"].min() >= -1 and a["tsdf"].max() <= 1 and (a["tsdf"] != 0).any()
+    assert a["tsdf_weight"].shape == a["tsdf"].shape and (a["tsdf_weight"] > 0).any()
+    assert (a["tsdf"][a["tsdf_weight"] == 0] == 0).all()
+    # Voxels the camera saw as solid (tsdf <= 0 and observed) lie in the objects' region, not in the air.
+    R = 16
+    solid = np.argwhere((a["tsdf"][0] <= 0) & (a["tsdf_weight"][0] > 0))
+    assert solid.shape[0] > 0 and (((solid[:, 2] + 0.5) * 0.3 / R) < 0.2).all()
+    assert a["occ_points"].shape == (1, 512, 3) and a["occ_labels"].shape == (1, 512)
+    rec = SceneRecord.from_json(a["scene_json"][0])
+    inside = a["occ_points"][0][a["occ_labels"][0]]
+    # Every occupied sample lies within some object's reach; most samples are free space.
+    centres = np.array([o.pos for o in rec.objects])
+    assert inside.shape[0] < 0.2 * 512
+    if inside.shape[0]:
+        assert (np.linalg.norm(inside[:, None] - centres[None], axis=-1).min(1) < 0.08).all()
+
+
+def test_four_dof_config_stores_the_angle() -> None:
+    cfg = load_config({**TINY, "dof": 4, "proposal": {"type": "top_down"}, "point_cloud": None})
+    a = generate_shard(cfg, (0, 1), 6).arrays
+    assert a["angle"].shape == (6,)
+    prop = build_proposal({"type": "top_down"})
+    h = torch.from_numpy(np.concatenate([a["position"], a["angle"][:, None]], 1))
+    torch.testing.assert_close(prop.log_prob(h), torch.from_numpy(a["log_q"]))
+
+
+def test_generate_shard_refuses_bad_ranges(tiny_cfg) -> None:
+    with pytest.raises(ValueError, match="seeds"):
+        generate_shard(tiny_cfg, (5, 5), 1)
+    with pytest.raises(ValueError, match="grasps_per_scene"):
+        generate_shard(tiny_cfg, (0, 1), -1)
+
+
+@pytest.mark.slow
+def test_surface_proposal_finds_positives_on_packed_scenes() -> None:
+    cfg = load_config("packed_depth", {"camera": {"scale": 0.5}, "proposal": {"type": "surface"}})
+    shard = generate_shard(cfg, (0, 4), 100)
+    assert shard.counts["positives"] > 0

@@ -1,0 +1,133 @@
+"""Resumable sharded runs: identical reruns, damaged shards regenerated, Ray equals local."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from bayesgrasp.data.generation import load_config, shard_name
+from bayesgrasp.data.parallel import plan_shards, run_generation
+from bayesgrasp.data.storage import Manifest, read_shard
+
+TINY = {
+    "name": "tiny",
+    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
+    "camera": {"preset": "benchmark", "scale": 0.1},
+    "point_cloud": {"n_points": 64},
+    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
+}
+RUN = {"n_scenes": 3, "grasps_per_scene": 4, "shard_size": 1, "seed_offset": 10}
+
+
+@pytest.fixture(scope="module")
+def cfg() -> dict:
+    return load_config(TINY)
+
+
+@pytest.fixture(scope="module")
+def reference(cfg, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reference")
+    run_generation(cfg, out, **RUN)
+    return out
+
+
+def assert_same_dataset(a: Path, b: Path) -> None:
+    """Same shards, same checksums, and array for array the same stored values."""
+    ma, mb = (json.loads((p / "manifest.json").read_text()) for p in (a, b))
+    assert sorted(ma["shards"]) == sorted(mb["shards"])
+    for name in ma["shards"]:
+        assert ma["shards"][name]["checksum"] == mb["shards"][name]["checksum"], name
+        assert ma["shards"][name]["counts"] == mb["shards"][name]["counts"], name
+        sa, sb = read_shard(a / name), read_shard(b / name)
+        assert sorted(sa.arrays) == sorted(sb.arrays)
+        for k in sa.arrays:
+            np.testing.assert_array_equal(sa.arrays[k], sb.arrays[k], err_msg=f"{name}:{k}")
+            assert sa.arrays[k].dtype == sb.arrays[k].dtype
+
+
+def test_plan_shards() -> None:
+    assert plan_shards(5, 2, 3) == [(3, 5), (5, 7), (7, 8)]
+    assert plan_shards(1, 16) == [(0, 1)]
+    for bad in ({"n_scenes": 0, "shard_size": 1}, {"n_scenes": 1, "shard_size": 0},
+                {"n_scenes": 1, "shard_size": 1, "seed_offset": -1}):
+        with pytest.raises(ValueError):
+            plan_shards(**bad)
+
+
+def test_manifest_records_ranges_counts_and_rate(reference) -> None:
+    m = json.loads((reference / "manifest.json").read_text())
+    assert m["config"]["grasps_per_scene"] == 4 and m["config"]["seed_offset"] == 10
+    assert m["version"]
+    ranges = sorted(r["seeds"] for r in m["shards"].values())
+    assert ranges == [[10, 11], [11, 12], [12, 13]]
+    assert m["summary"]["scenes"] == 3 and m["summary"]["grasps"] == 12
+    assert m["summary"]["positive_rate"] == m["summary"]["positives"] / 12
+    assert not list(reference.glob("*.tmp"))
+
+
+def test_two_runs_with_the_same_seeds_are_identical(cfg, reference, tmp_path) -> None:
+    summary = run_generation(cfg, tmp_path, **RUN)
+    assert summary.shards_generated == 3 and summary.grasps == 12
+    assert_same_dataset(reference, tmp_path)
+    again = run_generation(cfg, tmp_path, **RUN)  # the same command again: nothing to do
+    assert again.shards_generated == 0 and again.shards_skipped == 3
+
+
+def test_damaged_shards_are_detected_and_regenerated(cfg, reference, tmp_path) -> None:
+    out = tmp_path / "d"
+    shutil.copytree(reference, out)
+    names = [shard_name(s, s + 1) for s in (10, 11, 12)]
+    # 1: bit rot inside an array's stored bytes (the file still opens fine).
+    with h5py.File(out / names[0], "r") as f:
+        offset = f["position"].id.get_offset()
+    assert offset is not None
+    with open(out / names[0], "r+b") as fh:
+        fh.seek(offset + 3)
+        byte = fh.read(1)
+        fh.seek(offset + 3)
+        fh.write(bytes([byte[0] ^ 0xFF]))
+    # 2: a truncated file.
+    data = (out / names[1]).read_bytes()
+    (out / names[1]).write_bytes(data[: len(data) // 2])
+    # 3: a shard that landed but was never listed (killed between rename and manifest save).
+    m = Manifest.load_or_create(out, json.loads((out / "manifest.json").read_text())["config"])
+    m.shards.pop(names[2])
+    m.save(out)
+    summary = run_generation(cfg, out, **RUN)
+    assert sorted(summary.regenerated) == sorted(names)
+    assert summary.shards_generated == 3
+    assert_same_dataset(reference, out)
+
+
+def test_a_folder_of_another_configuration_is_refused(cfg, reference, tmp_path) -> None:
+    out = tmp_path / "e"
+    shutil.copytree(reference, out)
+    with pytest.raises(ValueError, match="another configuration"):
+        run_generation(cfg, out, **{**RUN, "grasps_per_scene": 5})
+    with pytest.raises(ValueError, match="backend"):
+        run_generation(cfg, out, **RUN, backend="dask")
+    with pytest.raises(ValueError, match="workers"):
+        run_generation(cfg, out, **RUN, workers=0)
+
+
+def test_growing_a_dataset_adds_only_new_shards(cfg, reference, tmp_path) -> None:
+    out = tmp_path / "g"
+    shutil.copytree(reference, out)
+    summary = run_generation(cfg, out, **{**RUN, "n_scenes": 4})
+    assert summary.shards_skipped == 3 and summary.shards_generated == 1 and summary.scenes == 4
+
+
+def test_ray_backend_writes_the_same_shards(cfg, reference, tmp_path) -> None:
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        summary = run_generation(cfg, tmp_path, **RUN, backend="ray")
+    finally:
+        ray.shutdown()
+    assert summary.shards_generated == 3
+    assert_same_dataset(reference, tmp_path)
