@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         f"Command: `{cmd}`  ",
         f"Budget: {args.scenes} packed scenes x {args.grasps} grasps per proposal, each grasp run in both modes; "
-        f"wall {wall:.1f} s (scene generation included) on {platform.processor() or platform.machine()}, one process.  ",
+        f"wall {wall:.1f} s (scene generation included) on {platform.processor() or platform.machine()}, "
+        "one process.  ",
         "Times are CPU time of the lift_test call (time.process_time), robust to a shared machine; "
         "the wall-clock total per trial is in LiftResult.time_s.",
         "",
@@ -118,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             neg = [r for r in rs if not r.label]
             ms_f = 1e3 * np.mean([t for r, t in pairs if not r.label]) if neg else float("nan")
             ms_s = 1e3 * np.mean([t for r, t in pairs if r.label]) if pos else float("nan")
+            # nan prints as "nan": no trial of that kind in this run.
             counts = Counter(r.reason for r in rs)
             early = Counter(r.reason for r in rs if r.early_exit)
             reasons = ", ".join(
@@ -127,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             lines.append(
                 f"| {proposal} | {mode} | {n} | {len(pos)} | {n / total:.1f} | {len(pos) / total:.2f} | {ms_f:.2f} | "
-                f"{ms_s:.1f} | {ms_s / ms_f:.1f}x | {reasons} | "
+                f"{ms_s:.1f} | {f'{ms_s / ms_f:.1f}x' if pos and neg else '-'} | {reasons} | "
                 f"{disagree[proposal] if mode == 'early exits' else '-'} |"
             )
     print("\n".join(lines))

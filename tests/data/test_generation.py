@@ -13,10 +13,11 @@ from bayesgrasp.data.generation import (
     derive_seed,
     generate_shard,
     load_config,
+    context_from_arrays,
     occupancy_labels,
     reason_names,
 )
-from bayesgrasp.data.proposals import ProposalContext, build_proposal
+from bayesgrasp.data.proposals import build_proposal
 from bayesgrasp.sim.objects import blocks, block_shape
 from bayesgrasp.sim.scenes import SceneRecord
 from bayesgrasp.sim.world import World
@@ -107,10 +108,44 @@ def test_recorded_log_q_is_the_proposal_density_at_h(shard, tiny_cfg) -> None:
     prop = build_proposal(tiny_cfg["proposal"])
     for i in range(2):
         rows = a["grasp_scene"] == i
-        n = a["normals"][i].astype(np.float64)
-        ctx = ProposalContext(a["points"][i].astype(np.float64), n / np.linalg.norm(n, axis=1, keepdims=True))
+        ctx = context_from_arrays(a["proposal_points"][i], a["proposal_normals"][i])
         h = torch.from_numpy(np.concatenate([a["position"][rows], a["quat_xyzw"][rows]], 1))
         torch.testing.assert_close(prop.log_prob(h, ctx), torch.from_numpy(a["log_q"][rows]))
+
+
+def test_noisy_observation_and_noise_free_proposal_context(tiny_cfg) -> None:
+    cfg = load_config(TINY, {"depth_noise": "dex"})
+    a = generate_shard(cfg, (3, 4), 4).arrays
+    clean = generate_shard(tiny_cfg, (3, 4), 4).arrays
+    # The observation carries the noise; the proposal drew from the noise-free render.
+    assert not np.array_equal(a["depth"], clean["depth"])
+    np.testing.assert_array_equal(a["proposal_points"], clean["proposal_points"])
+    np.testing.assert_array_equal(clean["proposal_points"], clean["points"])
+    np.testing.assert_array_equal(a["position"], clean["position"])
+
+
+def test_a_posterior_proposal_sees_the_observation(tiny_cfg) -> None:
+    from bayesgrasp.data.proposals import PosteriorProposal, uniform_prior
+
+    seen = {}
+
+    class Fitted:
+        def sample(self, n, generator):
+            return uniform_prior().sample((n,), generator=generator)
+
+        def log_prob(self, h):
+            return uniform_prior().log_prob(h)
+
+    def conditional(ctx):
+        seen.update(ctx.observation)
+        return Fitted()
+
+    from bayesgrasp.data.generation import generate_scene_data
+
+    data = generate_scene_data(tiny_cfg, 3, 5, proposal=PosteriorProposal(conditional, name="round1"))
+    assert set(seen) >= {"depth", "T_world_camera", "K", "points", "normals"}
+    np.testing.assert_array_equal(seen["depth"], data.arrays["depth"])
+    assert data.grasps["proposal"].tolist() == ["round1"] * 5
 
 
 def test_same_seeds_same_arrays_in_any_order(shard, tiny_cfg) -> None:
@@ -157,11 +192,14 @@ def test_tsdf_and_occupancy_observations(name) -> None:
     assert a["occ_points"].shape == (1, 512, 3) and a["occ_labels"].shape == (1, 512)
     rec = SceneRecord.from_json(a["scene_json"][0])
     inside = a["occ_points"][0][a["occ_labels"][0]]
-    # Every occupied sample lies within some object's reach; most samples are free space.
+    # Every occupied sample lies within some object's reach; the near-object half of the
+    # queries (default near_fraction 0.5) makes both labels common.
     centres = np.array([o.pos for o in rec.objects])
-    assert inside.shape[0] < 0.2 * 512
-    if inside.shape[0]:
-        assert (np.linalg.norm(inside[:, None] - centres[None], axis=-1).min(1) < 0.08).all()
+    assert 0.05 * 512 < inside.shape[0] < 0.5 * 512
+    assert (np.linalg.norm(inside[:, None] - centres[None], axis=-1).min(1) < 0.08).all()
+    # Uniform workspace queries alone are nearly all free space.
+    cfg_u = load_config(cfg, {"occupancy": {"near_fraction": 0.0}})
+    assert generate_shard(cfg_u, (0, 1), 0).arrays["occ_labels"].mean() < 0.05
 
 
 def test_four_dof_config_stores_the_angle() -> None:

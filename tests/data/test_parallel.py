@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -122,12 +125,23 @@ def test_growing_a_dataset_adds_only_new_shards(cfg, reference, tmp_path) -> Non
     assert summary.shards_skipped == 3 and summary.shards_generated == 1 and summary.scenes == 4
 
 
-def test_ray_backend_writes_the_same_shards(cfg, reference, tmp_path) -> None:
+def test_ray_backend_writes_the_same_shards(reference, tmp_path) -> None:
+    """The CLI as a Ray driver on an existing cluster (started here) writes the local run's shards."""
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ctx = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        summary = run_generation(cfg, tmp_path, **RUN, backend="ray")
+        address = ctx.address_info["gcs_address"]
+        config = tmp_path / "tiny.json"
+        config.write_text(json.dumps(TINY))
+        out = tmp_path / "ray"
+        cmd = [sys.executable, "-m", "bayesgrasp.cli", "generate", "--config", str(config), "--out", str(out),
+               "--scenes", str(RUN["n_scenes"]), "--grasps-per-scene", str(RUN["grasps_per_scene"]),
+               "--shard-size", str(RUN["shard_size"]), "--seed-offset", str(RUN["seed_offset"]),
+               "--backend", "ray", "--address", address, "--no-progress"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
     finally:
         ray.shutdown()
-    assert summary.shards_generated == 3
-    assert_same_dataset(reference, tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "backend ray" in done.stdout
+    assert_same_dataset(reference, out)

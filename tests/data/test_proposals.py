@@ -92,9 +92,9 @@ def test_surface_orientation_follows_the_normal() -> None:
     z = quat_xyzw_to_matrix(b.quat_xyzw)[..., :, 2]
     # Power spherical on S^2: E[mu . z] = kappa / (kappa + 2) with mu = -normal.
     assert abs(float(-z[:, 2].mean()) - 20.0 / 22.0) < 0.01
-    # The palm stands off the surface along -z by U[0.015, 0.045] (+ 4 mm blur).
+    # The palm stands off the surface along -z by U[0.025, 0.05] (+ 4 mm blur).
     t = -((b.position - pts) * z).sum(-1)
-    assert abs(float(t.mean()) - 0.03) < 0.002
+    assert abs(float(t.mean()) - 0.0375) < 0.002
     # q and -q are the same rotation: same density.
     h = b.h[:50]
     torch.testing.assert_close(prop.log_prob(h, ctx),
@@ -157,7 +157,8 @@ def test_posterior_hook_uses_any_sampler_with_a_density() -> None:
     prop = PosteriorProposal(Fitted())
     b = prop.sample(10, 0)
     torch.testing.assert_close(b.log_q, Fitted().log_prob(b.h))
-    cond = PosteriorProposal(lambda ctx: Fitted())
+    seen = []
+    cond = PosteriorProposal(lambda ctx: seen.append(ctx.observation) or Fitted())
     assert cond.needs_context
     assert torch.equal(cond.sample(10, 0, _context()).h, b.h)
     with pytest.raises(TypeError):

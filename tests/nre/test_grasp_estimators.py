@@ -182,4 +182,4 @@ def test_labelled_nre_loss_trains_through_the_estimator(planes_tensor):
             assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in est.parameters())
         opt.step()
     assert float(loss.detach()) < first - 0.15
-    assert math.isfinite(float(loss))
+    assert math.isfinite(float(loss.detach()))

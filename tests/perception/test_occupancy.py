@@ -135,7 +135,7 @@ def test_feature_planes_and_occupancy_translate_away_from_borders() -> None:
     torch.testing.assert_close(moved.sample(x_moved), base.sample(x))
     torch.testing.assert_close(net.logits(moved, x_moved), net.logits(base, x))
     # The property is not vacuous: the features do vary over the interior.
-    assert float(base.sample(x).std(dim=1).mean()) > 1e-4
+    assert float(base.sample(x).detach().std(dim=1).mean()) > 1e-4
 
 
 def test_log_occupancy_gradient_matches_finite_differences() -> None:
@@ -177,7 +177,7 @@ def test_tsdf_input_respects_the_volume_layout() -> None:
     # along z is the same over the whole xy plane, so the xy contribution is
     # spatially constant, while the xz and yz ones vary along z (rows).
     tsdf_z = axis.view(1, 1, 1, 1, t).expand(1, 1, t, t, t).contiguous()
-    extra = {k: getattr(net.encoder.scatter_planes(points, tsdf_z), k) - getattr(zero, k) for k in ("xy", "xz", "yz")}
+    extra = {k: (getattr(net.encoder.scatter_planes(points, tsdf_z), k) - getattr(zero, k)).detach() for k in ("xy", "xz", "yz")}
     xy = extra["xy"]
     torch.testing.assert_close(xy, xy[..., :1, :1].expand_as(xy))
     assert float(extra["xz"].std(dim=-2).mean()) > 1e-3

@@ -12,6 +12,7 @@ from bayesgrasp.sim.gripper import (
     PANDA_COLLISION_MARGIN,
     TF_DISTAL_LIMIT,
     TF_PROXIMAL_LIMIT,
+    TF_SPREAD,
     ClosingBox,
     Gripper,
     GripperSpec,
@@ -91,13 +92,19 @@ def test_check_transform_refuses_bad_input() -> None:
 def test_spec_validation() -> None:
     spec = PandaHand()
     with pytest.raises(ValueError, match="controller"):
-        GripperSpec("x", spec.urdf, np.eye(4), 0.08, 0.05, "magic", ("p",), {"p": ClosingBox((0, 0, 0), (1, 1, 1))}, 1.0)
+        GripperSpec("x", spec.urdf, np.eye(4), 0.08, 0.05, "magic", ("p",),
+                    {"p": ClosingBox((0, 0, 0), (1, 1, 1))}, 1.0)
     with pytest.raises(ValueError, match="closing_boxes"):
         GripperSpec("x", spec.urdf, np.eye(4), 0.08, 0.05, "parallel_jaw", ("p", "q"),
                     {"p": ClosingBox((0, 0, 0), (1, 1, 1))}, 1.0)
     with pytest.raises(ValueError, match="max_opening"):
         GripperSpec("x", spec.urdf, np.eye(4), -0.08, 0.05, "parallel_jaw", ("p",),
                     {"p": ClosingBox((0, 0, 0), (1, 1, 1))}, 1.0)
+    with pytest.raises(ValueError, match="joint_names"):
+        GripperSpec("x", spec.urdf, np.eye(4), 0.08, 0.05, "parallel_jaw", ("p",),
+                    {"p": ClosingBox((0, 0, 0), (1, 1, 1))}, 1.0, joint_names=("only_one",))
+    with pytest.raises(ValueError, match="read-only"):
+        spec.T_flange_tcp[0, 3] = 1.0
     with pytest.raises(ValueError, match="half_extents"):
         ClosingBox((0, 0, 0), (0.1, 0.0, 0.1))
     with pytest.raises(ValueError, match="finger_force"):
@@ -231,7 +238,8 @@ def test_closing_box_covers_the_finger_sweep(world, three, grasp_type: str) -> N
         if step % 10:
             continue
         for f in "abc":
-            pos, quat = pybullet.getLinkState(three.body, three.joints[f"distal_{f}"], physicsClientId=world.client)[4:6]
+            pos, quat = pybullet.getLinkState(three.body, three.joints[f"distal_{f}"],
+                                              physicsClientId=world.client)[4:6]
             T = pose_to_matrix(pos, quat)
             # The inner edge of the fingertip (it faces the palm axis).
             for x in (-0.011, 0.011):
@@ -283,3 +291,20 @@ def test_hand_is_held_by_the_constraint(world, panda) -> None:
     world.step(60)
     np.testing.assert_allclose(panda.grasp_pose()[:3, 3], target[:3, 3], atol=5e-4)
     panda.park()
+
+
+def test_placement_is_right_after_a_restore(world, three) -> None:
+    # restoreState can put back a configuration the hand object did not set
+    # last (here: the basic spread while it believes it holds "wide").
+    three.park()
+    state = world.save_state()
+    try:
+        T = translation((X0, Y0, Z0))
+        three.place_open(T, "wide")
+        world.restore_state(state)
+        three.place_open(T, "wide")
+        q = pybullet.getJointState(three.body, three.joints["spread_b"], physicsClientId=world.client)[0]
+        assert q == pytest.approx(TF_SPREAD["wide"])
+        np.testing.assert_allclose(three.grasp_pose(), T, atol=1e-9)
+    finally:
+        world.remove_state(state)

@@ -9,7 +9,7 @@ import numpy as np
 import pybullet
 import pytest
 
-from bayesgrasp.sim.gripper import Gripper, PandaHand, ThreeFingerHand, translation
+from bayesgrasp.sim.gripper import Gripper, PandaHand, ThreeFingerHand
 from bayesgrasp.sim.lift import REASONS, LiftConfig, LiftResult, lift_test
 from bayesgrasp.sim.world import TABLE_HEIGHT, World
 

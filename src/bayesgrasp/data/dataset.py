@@ -29,7 +29,7 @@ __all__ = ["GraspDataset", "GraspView", "BalancedBatchSampler", "GRASP_KEYS", "O
 GRASP_KEYS = ("grasp_scene", "grasp_seed", "position", "quat_xyzw", "angle", "label", "width", "reason",
               "valid", "n_steps", "log_q", "proposal")
 #: Per-scene observation arrays (first axis = scene), those a configuration produced.
-OBSERVATION_KEYS = ("depth", "T_world_camera", "K", "points", "normals", "tsdf", "tsdf_weight", "occ_points", "occ_labels")
+OBSERVATION_KEYS = ("depth", "T_world_camera", "K", "points", "normals", "proposal_points", "proposal_normals", "tsdf", "tsdf_weight", "occ_points", "occ_labels")
 
 
 def _tensor(a: np.ndarray) -> Any:

@@ -15,9 +15,15 @@ Per scene (``seed``):
    point cloud with outward normals (per view: crop, drop the table, voxel
    thin, PCA normals facing that camera; then resampled to ``n_points``,
    stream 2), a fused TSDF, or ground-truth occupancy samples (stream 3;
-   labels from PyBullet: a query point is inside when a 0.1 mm probe sphere
-   penetrates a placed body deeper than its radius);
-3. draw ``grasps_per_scene`` grasps from the proposal (stream 4), and label
+   ``near_fraction`` of the queries at noise-free observed surface points plus
+   N(0, ``pad``^2) noise (or in a random object's AABB grown by ``pad``
+   without a point cloud), the rest uniform in the workspace; labels from
+   PyBullet's collision geometry (convex parts with their collision margin): a
+   query point is inside when a 0.1 mm probe sphere penetrates a placed body
+   deeper than its radius);
+3. draw ``grasps_per_scene`` grasps from the proposal (stream 4; surface
+   proposals draw from the cloud of the noise-free render, stored as
+   ``proposal_points``/``proposal_normals``), and label
    each with :func:`~bayesgrasp.sim.lift.lift_test` (which restores the world
    after every trial), recording position, quat_xyzw (+ angle for 4-DoF),
    label, width, reason code, ``log_q`` and the proposal's name.
@@ -25,8 +31,12 @@ Per scene (``seed``):
 Shard arrays (S scenes, G grasps, V views; see :func:`generate_shard`):
 ``scene_seed (S,) int64``, ``scene_json (S,) str``, ``n_objects (S,)``,
 ``depth (S, V, H, W) float32``, ``T_world_camera (S, V, 4, 4) float64``,
-``K (S, 3, 3) float64``, optional ``points``/``normals (S, P, 3) float32``,
-``tsdf``/``tsdf_weight (S, R, R, R) float32`` (TSDFVolume's ``tsdf`` and ``weight``), ``occ_points (S, Q, 3) float32`` and
+``K (S, 3, 3) float64``, optional ``points``/``normals (S, P, 3) float32``
+(from the noisy depth: the observation), ``proposal_points``/``proposal_normals
+(S, P, 3) float32`` (from the noise-free render: what the proposal drew from;
+:func:`context_from_arrays` rebuilds its context),
+``tsdf``/``tsdf_weight (S, R, R, R) float32`` (TSDFVolume's ``tsdf`` and
+``weight``), ``occ_points (S, Q, 3) float32`` and
 ``occ_labels (S, Q) bool``; per grasp ``grasp_scene (G,) int64`` (row of the
 scene in the shard), ``grasp_seed (G,)``, ``position (G, 3) float64``,
 ``quat_xyzw (G, 4) float64``, ``angle (G,)`` (4-DoF only), ``label (G,) bool``,
@@ -66,6 +76,7 @@ __all__ = [
     "generate_shard",
     "write_generated_shard",
     "occupancy_labels",
+    "context_from_arrays",
     "shard_name",
 ]
 
@@ -162,8 +173,13 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     if prop.needs_context and not cfg["point_cloud"]:
         raise ValueError("config proposal needs surface points: set point_cloud")
     occ = cfg["occupancy"]
-    if occ is not None and int(occ.get("n_points", 0)) < 1:
-        raise ValueError(f"config occupancy.n_points must be >= 1, got {occ.get('n_points')!r}")
+    if occ is not None:
+        if int(occ.get("n_points", 0)) < 1:
+            raise ValueError(f"config occupancy.n_points must be >= 1, got {occ.get('n_points')!r}")
+        if not 0.0 <= float(occ.get("near_fraction", 0.5)) <= 1.0:
+            raise ValueError(f"config occupancy.near_fraction must be in [0, 1], got {occ.get('near_fraction')!r}")
+        if not float(occ.get("pad", 0.01)) >= 0.0:
+            raise ValueError(f"config occupancy.pad must be >= 0, got {occ.get('pad')!r}")
     pc = cfg["point_cloud"]
     if pc is not None and int(pc.get("n_points", 0)) < 1:
         raise ValueError(f"config point_cloud.n_points must be >= 1, got {pc.get('n_points')!r}")
@@ -252,6 +268,46 @@ def occupancy_labels(world: Any, bodies: Sequence[int], points: np.ndarray) -> n
     return inside
 
 
+def context_from_arrays(points: np.ndarray, normals: np.ndarray) -> ProposalContext:
+    """The :class:`ProposalContext` of stored ``proposal_points``/``proposal_normals`` (P, 3)
+    (rows with zero normals, from an empty view, are dropped) -- what ``log_q`` was computed with."""
+    P = np.asarray(points, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64)
+    valid = np.linalg.norm(N, axis=1) > 0.5
+    return ProposalContext(P[valid], N[valid] / np.linalg.norm(N[valid], axis=1, keepdims=True))
+
+
+def _surface_points(depths: np.ndarray, K: np.ndarray, Ts: np.ndarray) -> np.ndarray:
+    """(P, 3) observed object surface points of all views (cropped, table removed)."""
+    from bayesgrasp.perception import crop_box, depth_to_points, remove_table
+
+    out = [remove_table(crop_box(depth_to_points(d, K, T))[0])[0] for d, T in zip(depths, Ts)]
+    return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+
+
+def _occupancy_queries(world: Any, rng: np.random.Generator, n: int, near_fraction: float, pad: float,
+                       surface: np.ndarray | None) -> np.ndarray:
+    """(n, 3) query points: a ``near_fraction`` share near surfaces, the rest uniform in the
+    workspace cube (which alone is ~99.8 % free space in packed scenes).
+
+    Near points are observed surface points (``surface`` (P, 3), when a point cloud is
+    configured) plus N(0, ``pad``^2) noise, so they straddle the surfaces; without a cloud,
+    uniform in a random object's AABB grown by ``pad``.
+    """
+    n_near = int(round(n * near_fraction)) if world.bodies else 0
+    out = [rng.uniform(0.0, 0.30, size=(n - n_near, 3))]
+    if n_near and surface is not None and len(surface):
+        pick = rng.integers(len(surface), size=n_near)
+        out.append(surface[pick].astype(np.float64) + rng.normal(0.0, pad, size=(n_near, 3)))
+    elif n_near:
+        boxes = [world.get_aabb(b) for b in world.bodies]
+        which = rng.integers(len(boxes), size=n_near)
+        lo = np.array([boxes[k][0] for k in which]) - pad
+        hi = np.array([boxes[k][1] for k in which]) + pad
+        out.append(lo + (hi - lo) * rng.uniform(size=(n_near, 3)))
+    return np.concatenate(out)
+
+
 @dataclass
 class SceneData:
     """Everything generated for one scene (numpy arrays; shapes as in the module docstring)."""
@@ -330,6 +386,7 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         K = _intrinsics(cfg["camera"])
         Ts = np.stack(_views(cfg, seed)).astype(np.float64)
         depths = np.stack([render(world, K, T).depth for T in Ts]).astype(np.float32)
+        clean = depths
         if cfg["depth_noise"] == "dex":
             rng = np.random.default_rng(derive_seed(seed, _STREAM_NOISE))
             depths = np.stack([dex(d, rng) for d in depths]).astype(np.float32)
@@ -340,9 +397,19 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         if cfg["point_cloud"]:
             P, N = _point_cloud(cfg, depths, K.K, Ts, seed)
             arrays["points"], arrays["normals"] = P, N
-            valid = np.linalg.norm(N, axis=1) > 0.5
-            context = ProposalContext(P[valid].astype(np.float64), N[valid].astype(np.float64)
-                                      / np.linalg.norm(N[valid], axis=1, keepdims=True).clip(1e-12))
+        if prop.needs_context and not cfg["point_cloud"]:
+            raise ValueError("the proposal needs surface points: set point_cloud in the config")
+        if prop.needs_context:
+            # The proposal may use privileged, noise-free geometry: any q with a recorded
+            # density and q > 0 on the prior's support gives valid importance weights, and
+            # dex noise shifts a whole image by ~3 % (~2 cm), off the surfaces it aims at.
+            if clean is depths and "points" in arrays:
+                Pc, Nc = arrays["points"], arrays["normals"]
+            else:
+                Pc, Nc = _point_cloud(cfg, clean, K.K, Ts, seed)
+            arrays["proposal_points"], arrays["proposal_normals"] = Pc, Nc
+            context = context_from_arrays(Pc, Nc)
+            context.observation = {k: v for k, v in arrays.items() if not k.startswith("proposal_")}
         if cfg["tsdf"]:
             vol = fuse_views(depths, K.K, Ts, resolution=int(cfg["tsdf"].get("resolution", 40)))
             # The raw running mean and its weights: a reader rebuilds the TSDFVolume
@@ -352,7 +419,10 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         if cfg["occupancy"]:
             occ = cfg["occupancy"]
             rng = np.random.default_rng(derive_seed(seed, _STREAM_OCC))
-            q = rng.uniform(0.0, 0.30, size=(int(occ["n_points"]), 3))
+            # Near-surface queries come from the noise-free render: dex noise scales a whole
+            # image by ~3 % (about 2 cm at 0.6 m), which would miss the true surfaces.
+            q = _occupancy_queries(world, rng, int(occ["n_points"]), float(occ.get("near_fraction", 0.5)),
+                                   float(occ.get("pad", 0.01)), _surface_points(clean, K.K, Ts))
             arrays["occ_points"] = q.astype(np.float32)
             arrays["occ_labels"] = occupancy_labels(world, world.bodies, q.astype(np.float32).astype(np.float64))
         timings["perception"] = time.perf_counter() - t

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -112,12 +112,17 @@ class ProposalContext:
     """What observation-dependent proposals see of a scene.
 
     Attributes:
-        points: (M, 3) float64 observed surface points, world frame.
+        points: (M, 3) float64 surface points, world frame (in generation: from
+            the noise-free render, privileged information a proposal may use).
         normals: (M, 3) float64 unit outward normals (facing the camera).
+        observation: the scene's stored observation arrays (``depth (V, H, W)``,
+            ``T_world_camera (V, 4, 4)``, ``K (3, 3)``, noisy ``points``/``normals``
+            when configured): what a trained posterior conditions on.
     """
 
     points: torch.Tensor
     normals: torch.Tensor
+    observation: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.points = torch.as_tensor(np.asarray(self.points), dtype=torch.float64)
@@ -307,6 +312,10 @@ class SurfaceNormalProposal(Proposal):
       ``x - p_i`` across z, the density is exact in closed form:
       ``N_2(r; 0, sigma^2) (Phi((t - d_lo) / sigma) - Phi((t - d_hi) / sigma)) / (d_hi - d_lo)``.
 
+    Defaults (kappa 20, standoff U[2.5, 5] cm, sigma 4 mm) were chosen on packed
+    scenes 500-505 among kappa in {20, 40, 60} and five standoff ranges
+    (docs/benchmarks/generate.md measures them on other scenes).
+
     ``q > 0`` everywhere on R^3 x S^3, so importance weights to any prior are
     finite.  Evaluating ``log_prob`` costs O(n M); ``max_points`` caps M (the
     context is thinned deterministically by a stride, the same for sampling
@@ -315,8 +324,8 @@ class SurfaceNormalProposal(Proposal):
 
     needs_context = True
 
-    def __init__(self, *, kappa: float = 20.0, sigma: float = 0.004, standoff_min: float = 0.015,
-                 standoff_max: float = 0.045, max_points: int = 1024, name: str = "surface") -> None:
+    def __init__(self, *, kappa: float = 20.0, sigma: float = 0.004, standoff_min: float = 0.025,
+                 standoff_max: float = 0.05, max_points: int = 1024, name: str = "surface") -> None:
         for k, v in (("kappa", kappa), ("sigma", sigma)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{k} must be finite and > 0, got {v!r}")
@@ -430,7 +439,8 @@ class PosteriorProposal(Proposal):
     Args:
         posterior: an object with ``sample(n, generator) -> (n, 7)`` and
             ``log_prob((n, 7)) -> (n,)``; or a callable ``context -> object``
-            for a posterior conditioned on the scene's observation.  It must
+            for a posterior conditioned on the scene's observation
+            (``context.observation``, see :class:`ProposalContext`).  It must
             return normalised densities (e.g. a flow or a fitted mixture): an
             unnormalised posterior gives weights off by a constant factor,
             which self-normalised weighting tolerates but a plain one does not.

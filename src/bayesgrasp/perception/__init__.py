@@ -1,4 +1,5 @@
-"""bayesgrasp.perception: depth images -> point clouds, segments, TSDF grids and object boxes.
+"""bayesgrasp.perception: depth images -> point clouds, segments, TSDF grids, object boxes,
+and the convolutional occupancy network with its point-wise and local grasp features.
 
 Depth is z-depth in metres (float32), cameras are OpenCV pinholes with
 intrinsics ``K`` and extrinsics ``T_world_camera``; the world is the clutter
@@ -38,6 +39,28 @@ from bayesgrasp.perception.pointcloud import (
     resample_points,
     voxel_downsample,
 )
+from bayesgrasp.perception.features import (
+    DEFAULT_CROP_SIZE,
+    box_offsets,
+    crop_offsets,
+    grasp_features,
+    local_features_s1,
+    local_features_s3,
+    pointwise_features,
+)
+from bayesgrasp.perception.occupancy import (
+    WORKSPACE_HIGH,
+    WORKSPACE_LOW,
+    ConvOccupancyNetwork,
+    FeaturePlanes,
+    OccupancyDecoder,
+    OccupancyEncoder,
+    SyntheticOccupancyData,
+    make_synthetic_occupancy_data,
+    occupancy_iou,
+    occupancy_loss,
+    train_occupancy,
+)
 from bayesgrasp.perception.segmentation import (
     Segmentation,
     euclidean_clusters,
@@ -54,6 +77,24 @@ from bayesgrasp.perception.tsdf import (
 )
 
 __all__ = [
+    "DEFAULT_CROP_SIZE",
+    "WORKSPACE_HIGH",
+    "WORKSPACE_LOW",
+    "ConvOccupancyNetwork",
+    "FeaturePlanes",
+    "OccupancyDecoder",
+    "OccupancyEncoder",
+    "SyntheticOccupancyData",
+    "box_offsets",
+    "crop_offsets",
+    "grasp_features",
+    "local_features_s1",
+    "local_features_s3",
+    "make_synthetic_occupancy_data",
+    "occupancy_iou",
+    "occupancy_loss",
+    "pointwise_features",
+    "train_occupancy",
     "CROP_HIGH",
     "CROP_LOW",
     "FREE",

@@ -572,8 +572,12 @@ class Gripper:
         if not self._open or grasp_type != self._grasp_type:
             self._reset(T, grasp_type)
             return
+        c = self.client
         pos, quat = self._flange_pose(T)
-        pybullet.resetBasePositionAndOrientation(self.body, pos, quat, physicsClientId=self.client)
+        pybullet.resetBasePositionAndOrientation(self.body, pos, quat, physicsClientId=c)
+        # The joints too: a restoreState may have put back another configuration.
+        for name, q in self._open_configuration().items():
+            pybullet.resetJointState(self.body, self.joints[name], q, 0.0, physicsClientId=c)
 
     def aabb(self) -> tuple[np.ndarray, np.ndarray]:
         """World AABB of the whole hand at its current pose: ``(lo (3,), hi (3,))``."""
