@@ -121,16 +121,19 @@ def bench_map(n_starts: int = 1000, steps: int = 100, repeats: int = 3) -> list[
 
     post, manifold, mu, m, kappa = analytic_posterior()
     rows = []
-    for method in ("gd", "adam", "cg"):
-        times, errs = [], []
+    variants = (("gd (raw gradient, the seed's)", "gd", {}), ("gd (unit gradient)", "gd", {"normalize": True}),
+                ("adam", "adam", {}), ("cg", "cg", {}))
+    for label, method, kw in variants:
+        times, errs, reasons = [], [], []
         for r in range(repeats):
             g = torch.Generator().manual_seed(r)
             init = post.prior.sample((n_starts,), g)
             t0 = time.perf_counter()
-            res = find_map(post, init=init, method=method, steps=steps, generator=g)
+            res = find_map(post, init=init, method=method, steps=steps, generator=g, **kw)
             times.append(time.perf_counter() - t0)
             errs.append(float((res.point[:3] - mu).norm()))
-        rows.append({"method": method, "starts": n_starts, "steps": steps,
+            reasons.append(res.stop_reason)
+        rows.append({"method": label, "starts": n_starts, "steps": steps, "stop_reason": reasons[0],
                      "median_s": statistics.median(times), "position_error_m": statistics.median(errs)})
     return rows
 
@@ -178,11 +181,11 @@ def main() -> None:
     if "map" in parts:
         rows = bench_map()
         report["map"] = rows
-        print("| MAP method | starts | steps | median time s | position error m |")
-        print("|---|---|---|---|---|")
+        print("| MAP method | starts | steps | median time s | position error m | stop reason |")
+        print("|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['method']} | {r['starts']} | {r['steps']} | {r['median_s']:.3f} | "
-                  f"{r['position_error_m']:.2e} |")
+                  f"{r['position_error_m']:.2e} | {r['stop_reason']} |")
         print()
     (args.out / "report.json").write_text(json.dumps(report, indent=2))
 

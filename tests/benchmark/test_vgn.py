@@ -169,6 +169,8 @@ def test_postprocess_non_maximum_suppression_and_ranking() -> None:
     assert np.all(np.diff(scores) <= 0)
     pos1, *_ = vgn_postprocess(grid, quality, quat, width, max_grasps=1)
     assert len(pos1) == 1
+    centred, *_ = vgn_postprocess(grid, quality, quat, width, voxel_offset=0.5, max_grasps=1)
+    np.testing.assert_allclose(centred[0] - pos1[0], 0.5 * VGN_VOXEL_SIZE)
 
 
 def test_planner_rejects_bad_grids() -> None:

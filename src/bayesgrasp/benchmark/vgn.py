@@ -256,6 +256,7 @@ def vgn_postprocess(
     voxel_size: float = VGN_VOXEL_SIZE,
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
     max_grasps: int | None = None,
+    voxel_offset: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """VGN's detection rule on the network's output volumes.
 
@@ -266,8 +267,10 @@ def vgn_postprocess(
         width: ``(R, R, R)`` opening widths in voxels.
         threshold: minimum smoothed quality.
         min_width, max_width: accepted opening widths (m).
-        voxel_size: voxel side (m); positions are ``origin + index * voxel_size``.
+        voxel_size: voxel side (m); positions are ``origin + (index + voxel_offset) * voxel_size``.
         max_grasps: keep at most this many (best first).
+        voxel_offset: 0 is VGN's rule (``index * voxel_size``); 0.5 would put
+            grasps at the voxel centres of the input TSDF instead.
 
     Returns:
         positions ``(N, 3)`` m, quats ``(N, 4)`` unit (x, y, z, w), widths ``(N,)`` m,
@@ -298,7 +301,7 @@ def vgn_postprocess(
     idx, scores = idx[order], scores[order]
     quats = np.asarray(quat_xyzw, dtype=np.float64)[:, idx[:, 0], idx[:, 1], idx[:, 2]].T.reshape(-1, 4)
     quats = quats / np.linalg.norm(quats, axis=1, keepdims=True).clip(min=1e-12)
-    positions = np.asarray(origin, dtype=np.float64) + idx.astype(np.float64) * voxel_size
+    positions = np.asarray(origin, dtype=np.float64) + (idx.astype(np.float64) + voxel_offset) * voxel_size
     widths = w_vox[idx[:, 0], idx[:, 1], idx[:, 2]] * voxel_size
     return positions, quats, widths, np.clip(scores, 0.0, 1.0)
 
@@ -310,7 +313,7 @@ class VGNPlanner:
         weights: path of ``vgn_conv.pth`` (default :func:`default_weights_path`),
             or an already loaded :class:`VGNNet`.
         device: torch device for the network.
-        threshold, min_width, max_width, max_grasps: see :func:`vgn_postprocess`.
+        threshold, min_width, max_width, max_grasps, voxel_offset: see :func:`vgn_postprocess`.
 
     Call it on an :class:`~bayesgrasp.benchmark.planner.Observation` (its fused
     TSDF is used) or on a grid ``(1, 40, 40, 40)`` in the (tsdf + 1) / 2 encoding.
@@ -329,7 +332,9 @@ class VGNPlanner:
         min_width: float = 0.01,
         max_width: float = 0.07,
         max_grasps: int | None = None,
+        voxel_offset: float = 0.0,
     ) -> None:
+        self.voxel_offset = float(voxel_offset)
         self.net = weights if isinstance(weights, VGNNet) else load_vgn_weights(path=weights)
         self.net = self.net.to(device).eval()
         self.device = torch.device(device)
@@ -351,7 +356,7 @@ class VGNPlanner:
         quality, quat, width = self.predict(g)
         pos, quats, widths, scores = vgn_postprocess(
             g, quality, quat, width, threshold=self.threshold, min_width=self.min_width,
-            max_width=self.max_width, max_grasps=self.max_grasps,
+            max_width=self.max_width, max_grasps=self.max_grasps, voxel_offset=self.voxel_offset,
         )
         grasps = tuple(
             Grasp(p, q, float(w), float(s), self.name) for p, q, w, s in zip(pos, quats, widths, scores)

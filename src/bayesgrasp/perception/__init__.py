@@ -75,8 +75,18 @@ from bayesgrasp.perception.tsdf import (
     fuse_views,
     object_box_from_tsdf,
 )
+from bayesgrasp.perception.unet_segmenter import (
+    UNetSegmenter,
+    load_default_segmenter,
+    mask_iou,
+    train_segmenter,
+)
 
 __all__ = [
+    "UNetSegmenter",
+    "load_default_segmenter",
+    "mask_iou",
+    "train_segmenter",
     "DEFAULT_CROP_SIZE",
     "WORKSPACE_HIGH",
     "WORKSPACE_LOW",

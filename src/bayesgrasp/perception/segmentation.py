@@ -10,7 +10,8 @@ Two routes:
   (:func:`euclidean_clusters`: connected components of the graph linking
   points closer than a radius, clusters below a minimum size are noise).
 
-The seed's learned U-Net segmenter (Ch. 9/10) is not implemented here.
+The seed's learned U-Net segmenter, trained on simulated depth, lives in
+:mod:`bayesgrasp.perception.unet_segmenter` (shipped weights: ``load_default_segmenter``).
 """
 
 from __future__ import annotations

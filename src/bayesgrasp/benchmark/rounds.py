@@ -1,0 +1,312 @@
+"""The clutter-removal round loop: every planner on the same seeded scenes, logged per grasp and per round.
+
+A *round* (the clutter protocol): a packed or pile scene of ``n_objects``
+objects from the fixed evaluation scene list; repeatedly observe, plan,
+execute the best grasp with the lift test (contact on the approach allowed)
+and remove the object on success, until
+
+- the table is clear (``table_clear``),
+- two grasps in a row failed (``consecutive_failures``),
+- the planner returns no grasp (``no_grasp``),
+- the observation is empty (``empty_observation``), or
+- a safety cap on attempts is reached (``max_attempts``; not in the protocol).
+
+Scene seeds come from :func:`scene_seed` ``(seed, round)`` in their own
+SeedSequence domain, so the evaluation list never coincides with the small
+consecutive seeds used for training scenes. Each round runs in a fresh
+:class:`~bayesgrasp.sim.world.World` (PyBullet results depend on a world's
+history), so a round's outcome depends only on ``(config, seed, round)`` and
+the planner: runs are reproducible and resumable by round.
+
+Logs: ``grasps.csv`` (one :class:`~bayesgrasp.benchmark.metrics.GraspRecord`
+per attempt) and ``rounds.csv`` (one
+:class:`~bayesgrasp.benchmark.metrics.RoundRecord` per round), appended once
+a round is complete; ``summary.md`` holds the metrics table.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from bayesgrasp.benchmark.metrics import (
+    GraspRecord,
+    PlannerSummary,
+    RoundRecord,
+    append_csv,
+    markdown_table,
+    read_grasp_log,
+    read_round_log,
+    summarize,
+    write_csv,
+)
+from bayesgrasp.benchmark.planner import Observation, Planner, planner_name, run_planner
+from bayesgrasp.rng import NumpySeedLike, numpy_rng
+
+if TYPE_CHECKING:  # the simulator is imported lazily: the metrics and planners work without it
+    from bayesgrasp.sim.world import World
+
+__all__ = [
+    "RoundConfig",
+    "observe",
+    "run_benchmark",
+    "run_round",
+    "scene_seed",
+]
+
+#: SeedSequence domain of the evaluation scene list (distinct from training seeds).
+EVAL_DOMAIN = 0x7E57_5CE7
+_STREAM_NOISE = 1
+
+
+def _derive(*keys: int) -> int:
+    state = np.random.SeedSequence([int(k) for k in keys]).generate_state(1, dtype=np.uint64)[0]
+    return int(state) & ((1 << 63) - 1)
+
+
+def scene_seed(seed: int, round_id: int) -> int:
+    """Seed of round ``round_id`` of benchmark seed ``seed`` in the fixed evaluation scene list."""
+    for name, v in (("seed", seed), ("round_id", round_id)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name} must be an int >= 0, got {v!r}")
+    return _derive(EVAL_DOMAIN, seed, round_id)
+
+
+@dataclass(frozen=True)
+class RoundConfig:
+    """Benchmark settings (defaults: the protocol's packed / single side view / 5 objects).
+
+    Attributes:
+        scene: ``"packed"`` or ``"pile"``.
+        n_objects: objects requested per round (a packed round may hold fewer).
+        object_set: object set name or folder (``bayesgrasp.sim.get_object_set``);
+            the evaluation default is the held-out ``random_urdfs_test``.
+        views: ``"side"`` (GIGA's single side view) or ``"six"`` (VGN's six views).
+        noise: ``"none"`` or ``"dex"`` (GIGA's depth noise, drawn per view and attempt).
+        image_scale: render at this fraction of 640 x 480 (1.0 for the protocol).
+        max_consecutive_failures: a round ends after this many failures in a row.
+        max_attempts: safety cap on attempts per round.
+        min_points: fewer observed points above the table = empty observation.
+    """
+
+    scene: str = "packed"
+    n_objects: int = 5
+    object_set: str = "random_urdfs_test"
+    views: str = "side"
+    noise: str = "none"
+    image_scale: float = 1.0
+    max_consecutive_failures: int = 2
+    max_attempts: int = 20
+    min_points: int = 10
+
+    def __post_init__(self) -> None:
+        if self.scene not in ("packed", "pile"):
+            raise ValueError(f"scene must be 'packed' or 'pile', got {self.scene!r}")
+        if self.views not in ("side", "six"):
+            raise ValueError(f"views must be 'side' or 'six', got {self.views!r}")
+        if self.noise not in ("none", "dex"):
+            raise ValueError(f"noise must be 'none' or 'dex', got {self.noise!r}")
+        for name in ("n_objects", "max_consecutive_failures", "max_attempts", "min_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if not (np.isfinite(self.image_scale) and 0 < self.image_scale <= 1.0):
+            raise ValueError(f"image_scale must be in (0, 1], got {self.image_scale!r}")
+
+    @property
+    def name(self) -> str:
+        """Short label, e.g. ``packed-side-none``."""
+        return f"{self.scene}-{self.views}-{self.noise}"
+
+
+def observe(world: World, config: RoundConfig, rng: NumpySeedLike) -> Observation:
+    """Render the configured views of ``world`` (with optional dex noise) into an :class:`Observation`."""
+    from bayesgrasp.sim.camera import CameraIntrinsics, benchmark_views, render, side_view
+    from bayesgrasp.sim.noise import dex
+
+    gen = numpy_rng(rng)
+    intr = CameraIntrinsics.benchmark()
+    if config.image_scale != 1.0:
+        intr = intr.scaled(config.image_scale)
+    views = [side_view()] if config.views == "side" else list(benchmark_views())
+    depths = []
+    for T in views:
+        depth = render(world, intr, T).depth
+        if config.noise == "dex":
+            depth = dex(depth, gen)
+        depths.append(depth)
+    return Observation(np.stack(depths), intr.K, np.stack(views))
+
+
+def run_round(
+    planner: Callable[[Observation], object],
+    config: RoundConfig,
+    seed: int,
+    round_id: int,
+    *,
+    name: str | None = None,
+    object_set: object | None = None,
+) -> tuple[RoundRecord, list[GraspRecord]]:
+    """Play one round; return its round record and its grasp records.
+
+    Args:
+        planner: observation -> ranked grasps (see :mod:`bayesgrasp.benchmark.planner`).
+        config: benchmark settings.
+        seed, round_id: pick the scene :func:`scene_seed` ``(seed, round_id)``.
+        name: planner name in the logs (default :func:`planner_name`).
+        object_set: an already loaded ``ObjectSet`` (default: ``config.object_set``).
+
+    The planner's observation carries ``truth = {"world", "gripper", "record"}``
+    for scripted oracle planners only.
+    """
+    from bayesgrasp.sim import World, generate_scene, get_object_set
+    from bayesgrasp.sim.gripper import Gripper, PandaHand
+    from bayesgrasp.sim.lift import lift_test
+
+    name = planner_name(planner) if name is None else name
+    objects = get_object_set(config.object_set) if object_set is None else object_set
+    sseed = scene_seed(seed, round_id)
+    grasps: list[GraspRecord] = []
+    with World() as world:
+        record = generate_scene(config.scene, sseed, objects, mode="eval", n_objects=config.n_objects, world=world)
+        index = {body: i for i, body in enumerate(world.bodies)}  # record order
+        n_placed = len(index)
+        gripper = Gripper(world, PandaHand())
+        failures = 0
+        end = ""
+        while not end:
+            if not world.bodies:
+                end = "table_clear"
+                break
+            attempt = len(grasps)
+            if attempt >= config.max_attempts:
+                end = "max_attempts"
+                break
+            obs = observe(world, config, _derive(sseed, _STREAM_NOISE, attempt))
+            if obs.is_empty(config.min_points):
+                end = "empty_observation"
+                break
+            obs.truth = {"world": world, "gripper": gripper, "record": record}
+            out = run_planner(planner, obs)
+            if not len(out):
+                end = "no_grasp"
+                break
+            g = out.best
+            n_left = len(world.bodies)
+            result = lift_test(world, gripper, g.T_world_grasp, abort_on_contact=False, restore=False)
+            success = bool(result.label) and result.object_id in world.bodies
+            if success:
+                world.remove_body(result.object_id)
+            gripper.park()
+            world.settle()
+            grasps.append(
+                GraspRecord(
+                    planner=name, seed=seed, round_id=round_id, attempt=attempt, n_objects_left=n_left,
+                    x=float(g.position[0]), y=float(g.position[1]), z=float(g.position[2]),
+                    qx=float(g.quat_xyzw[0]), qy=float(g.quat_xyzw[1]), qz=float(g.quat_xyzw[2]),
+                    qw=float(g.quat_xyzw[3]), width=g.width, score=g.score, label=int(success),
+                    reason=result.reason if success or result.reason != "success" else "object_not_held",
+                    object_id=index.get(result.object_id, -1) if success else -1,
+                    planning_time_s=out.planning_time_s,
+                )
+            )
+            failures = 0 if success else failures + 1
+            if failures >= config.max_consecutive_failures:
+                end = "consecutive_failures"
+    n_succ = sum(g.label for g in grasps)
+    rnd = RoundRecord(name, seed, round_id, config.name, sseed, n_placed, len(grasps), n_succ, end)
+    return rnd, grasps
+
+
+def _parse_done(out_dir: Path, resume: bool, setting: str) -> set[tuple[str, int, int]]:
+    gpath, rpath = out_dir / "grasps.csv", out_dir / "rounds.csv"
+    if not resume:
+        for p in (gpath, rpath):
+            if p.exists():
+                p.unlink()
+        return set()
+    rows_done = read_round_log(rpath) if rpath.exists() else []
+    other = sorted({r.scene for r in rows_done} - {setting})
+    if other:
+        raise ValueError(
+            f"{rpath} holds rounds of setting(s) {other}, not {setting!r}: use another out_dir or resume=False"
+        )
+    done = {(r.planner, r.seed, r.round_id) for r in rows_done}
+    if gpath.exists():
+        # Grasp rows of a round whose round row never landed (interrupted run) are dropped: it is re-run.
+        rows = read_grasp_log(gpath)
+        keep = [g for g in rows if (g.planner, g.seed, g.round_id) in done]
+        if len(keep) != len(rows):
+            if keep:
+                write_csv(gpath, keep)
+            else:
+                gpath.unlink()
+    return done
+
+
+def run_benchmark(
+    make_planner: Callable[[int], Planner],
+    config: RoundConfig,
+    seeds: Iterable[int],
+    n_rounds: int,
+    out_dir: str | os.PathLike[str],
+    *,
+    name: str | None = None,
+    resume: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, PlannerSummary]:
+    """Run ``n_rounds`` rounds per seed, appending to the logs in ``out_dir``; return the summaries.
+
+    Args:
+        make_planner: ``round_seed -> planner``, called once per round, so a
+            stochastic planner is seeded per round and a resumed run replays
+            exactly what a fresh one would (return a shared instance for a
+            deterministic planner).
+        config: benchmark settings.
+        seeds: benchmark seeds (GIGA: 0..4).
+        n_rounds: rounds per seed (protocol: 100).
+        out_dir: folder of ``grasps.csv``, ``rounds.csv`` and ``summary.md``.
+        name: planner name in the logs (default: the planner's own).
+        resume: skip rounds already in ``rounds.csv`` (False starts afresh).
+        progress: called as ``progress(rounds_done, rounds_total)`` after each round.
+
+    Returns:
+        :func:`~bayesgrasp.benchmark.metrics.summarize` of the whole log, per planner.
+    """
+    seeds = [int(s) for s in seeds]
+    if isinstance(n_rounds, bool) or not isinstance(n_rounds, int) or n_rounds < 1:
+        raise ValueError(f"n_rounds must be an int >= 1, got {n_rounds!r}")
+    if not callable(make_planner):
+        raise TypeError("make_planner must be callable: round_seed -> planner")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    done = _parse_done(out, resume, config.name)
+    from bayesgrasp.sim import get_object_set
+
+    objects = get_object_set(config.object_set)
+    total = len(seeds) * n_rounds
+    count = 0
+    for seed in seeds:
+        for round_id in range(n_rounds):
+            planner = make_planner(_derive(scene_seed(seed, round_id), 2))
+            label = planner_name(planner) if name is None else name
+            if (label, seed, round_id) not in done:
+                rnd, grasps = run_round(planner, config, seed, round_id, name=label, object_set=objects)
+                if grasps:
+                    append_csv(out / "grasps.csv", grasps, GraspRecord)
+                append_csv(out / "rounds.csv", [rnd], RoundRecord)
+            count += 1
+            if progress is not None:
+                progress(count, total)
+    grasp_rows = read_grasp_log(out / "grasps.csv") if (out / "grasps.csv").exists() else []
+    summaries = summarize(grasp_rows, read_round_log(out / "rounds.csv"))
+    (out / "summary.md").write_text(
+        f"Clutter removal, {config.name}, {config.n_objects} objects, set {config.object_set}\n\n"
+        + markdown_table(summaries.values())
+    )
+    return summaries
