@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the network module imports torch: keep this package light
+    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
 
 __all__ = ["MODELS_DIR", "DEFAULT_OCCUPANCY_STEM", "DEFAULT_OCCUPANCY_SHA256", "load_default_occupancy"]
 
@@ -18,13 +22,13 @@ MODELS_DIR: Path = Path(__file__).resolve().parent
 """Folder of the shipped checkpoints."""
 DEFAULT_OCCUPANCY_STEM: Path = MODELS_DIR / "occupancy_default"
 """Stem of the default occupancy checkpoint (``.pt`` weights, ``.json`` metadata)."""
-DEFAULT_OCCUPANCY_SHA256: str = "PENDING"
+DEFAULT_OCCUPANCY_SHA256: str = "1394b600fbbd1934afbb969a935471216affd8417e728a6011684ee126b15f2f"
 """sha256 of ``occupancy_default.pt``, pinned here so that replacing both the
 weights and their JSON (whose own checksum ``nre.checkpoint.load`` verifies) is
 still caught."""
 
 
-def load_default_occupancy():  # -> ConvOccupancyNetwork (imported lazily)
+def load_default_occupancy() -> ConvOccupancyNetwork:
     """The shipped occupancy network, in eval mode, after checking its sha256.
 
     Returns:
@@ -37,7 +41,7 @@ def load_default_occupancy():  # -> ConvOccupancyNetwork (imported lazily)
             from :data:`DEFAULT_OCCUPANCY_SHA256` or from the JSON's record.
     """
     from bayesgrasp.nre.checkpoint import CheckpointError, load, read_metadata
-    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork  # noqa: F811
 
     pt = DEFAULT_OCCUPANCY_STEM.with_name(DEFAULT_OCCUPANCY_STEM.name + ".pt")
     if not pt.is_file():

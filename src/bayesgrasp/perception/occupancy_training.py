@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,7 +142,7 @@ class OccupancyEvaluation:
         return asdict(self)
 
 
-def _iter_batches(data: EngineOccupancyData | torch.utils.data.Dataset, batch_size: int):
+def _iter_batches(data: torch.utils.data.Dataset, batch_size: int) -> Iterator[list[torch.Tensor]]:
     n = len(data)  # type: ignore[arg-type]
     for start in range(0, n, batch_size):
         items = [data[i] for i in range(start, min(n, start + batch_size))]
@@ -226,6 +226,7 @@ class TrainingResult:
         checkpoint: (pt, json) paths written, or None.
         seconds: wall time of the optimisation (without data loading).
         cpu_seconds: process CPU time of the optimisation.
+        report: the JSON-serialisable summary written to ``<out>.train.json``.
     """
 
     net: ConvOccupancyNetwork
