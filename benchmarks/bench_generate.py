@@ -1,6 +1,6 @@
 """Dataset-generation throughput and the positive rate of each proposal (issue 4): not a test.
 
-Records, for docs/BENCHMARKS.md (section in docs/benchmarks/generate.md):
+Records, for docs/BENCHMARKS.md (section 3):
   1. grasps/s (and positives/s) of ``run_generation`` with 1 and 2 local
      workers, on packed scenes with the shipped ``packed_depth`` configuration
      (one side view, dex noise, point cloud + normals, mixture proposal), and
@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -31,6 +30,8 @@ from pathlib import Path
 
 from bayesgrasp.data.generation import generate_shard, load_config
 from bayesgrasp.data.parallel import run_generation
+
+from _common import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 PROPOSALS = {
     "uniform prior": {"type": "uniform"},
@@ -48,16 +49,6 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
     return max(0.0, c - h), min(1.0, c + h)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def throughput(cfg: dict, scenes: int, grasps: int, workers: int, shard_size: int, seed_offset: int) -> dict:

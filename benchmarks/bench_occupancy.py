@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -28,15 +27,7 @@ import torch
 from bayesgrasp.perception.features import local_features_s1, local_features_s3
 from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from _common import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:

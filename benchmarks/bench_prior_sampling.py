@@ -24,13 +24,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 from pathlib import Path
 
 import torch
 
 from bayesgrasp.distributions.occupancy_prior import OccupancyPointPrior, network_log_occupancy, smooth_box_log_occupancy
 from bayesgrasp.inference.diagnostics import mmd
+
+from _common import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 LOW = (0.02, 0.02, 0.055)
 HIGH = (0.28, 0.28, 0.30)
@@ -44,16 +45,6 @@ SCENES = {
         ((0.20, 0.21, 0.08), (0.025, 0.03, 0.03)),
     ],
 }
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def grid_reference(prior: OccupancyPointPrior, n: int, generator: torch.Generator, cells: int = 96) -> torch.Tensor:

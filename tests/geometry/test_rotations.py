@@ -158,3 +158,19 @@ def test_bad_quaternions():
     with pytest.raises(ValueError, match="q2 must have shape"):
         quat_xyzw_multiply(torch.zeros(4), torch.zeros(5))
     torch.testing.assert_close(quat_xyzw_normalize(torch.tensor([0, 0, 0, 2.0])), torch.tensor([0, 0, 0, 1.0]))
+
+
+def test_axis_angle_matches_scipy_and_rejects_zero_axis():
+    import pytest
+    from scipy.spatial.transform import Rotation
+
+    from bayesgrasp.geometry.rotations import axis_angle_to_quat_xyzw
+
+    axis = torch.tensor([[0.3, -1.2, 0.5], [0.0, 0.0, 2.0]], dtype=torch.float64)
+    angle = torch.tensor([0.7, -2.5], dtype=torch.float64)
+    q = axis_angle_to_quat_xyzw(axis, angle)
+    rotvec = (axis / axis.norm(dim=-1, keepdim=True) * angle[:, None]).numpy()
+    ref = torch.from_numpy(Rotation.from_rotvec(rotvec).as_quat())
+    assert torch.allclose(q, ref, atol=1e-12) or torch.allclose(q, -ref, atol=1e-12)
+    with pytest.raises(ValueError, match="non-zero"):
+        axis_angle_to_quat_xyzw(torch.zeros(3, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64))

@@ -192,7 +192,7 @@ def test_shipped_checkpoint_beats_trivial_baselines_on_fresh_scenes(heldout_fold
     from bayesgrasp.models import load_default_occupancy
 
     ev = evaluate_occupancy(load_default_occupancy(), EngineOccupancyData(heldout_folder))
-    # Held-out IoU of the shipped model is 0.46 over 32 scenes (docs/benchmarks/occupancy.md), per scene
+    # Held-out IoU of the shipped model is 0.46 over 32 scenes (docs/BENCHMARKS.md (section 4)), per scene
     # 0.18-0.72; the all-occupied prediction scores ~0.12, the all-free one 0.
     assert ev.iou > ev.iou_all_occupied + 0.15
     assert ev.iou > ev.iou_all_free + 0.25

@@ -25,7 +25,7 @@ from bayesgrasp.perception.unet_segmenter import (
 )
 
 #: Held-out IoU floors of the shipped checkpoint (measured means on 100 held-out images:
-#: 0.973 clean, 0.952 dex, smallest 0.76; see docs/benchmarks/segmenter.md), less a margin.
+#: 0.973 clean, 0.952 dex, smallest 0.76; see docs/BENCHMARKS.md (section 4)), less a margin.
 SHIPPED_MEAN_IOU_FLOOR = {"none": 0.9, "dex": 0.85}
 SHIPPED_MIN_IOU_FLOOR = 0.7
 

@@ -314,7 +314,7 @@ class SurfaceNormalProposal(Proposal):
 
     Defaults (kappa 20, standoff U[2.5, 5] cm, sigma 4 mm) were chosen on packed
     scenes 500-505 among kappa in {20, 40, 60} and five standoff ranges
-    (docs/benchmarks/generate.md measures them on other scenes).
+    (docs/BENCHMARKS.md (section 3) measures them on other scenes).
 
     ``q > 0`` everywhere on R^3 x S^3, so importance weights to any prior are
     finite.  Evaluating ``log_prob`` costs O(n M); ``max_points`` caps M (the

@@ -30,6 +30,7 @@ from bayesgrasp.distributions.uniform import (
     _resolve_generator,
     unit_sphere,
 )
+from bayesgrasp.geometry.rotations import axis_angle_to_quat_xyzw, quat_xyzw_multiply
 from bayesgrasp.rng import SeedLike
 
 __all__ = [
@@ -142,29 +143,12 @@ class AntipodalPowerSphericalMixture(Distribution):
         )
 
 
-# --------------------------------------------------------------------------- quaternions
-# Tiny local helpers (x, y, z, w order, Hamilton product); the full rotation
-# toolkit lives in bayesgrasp.geometry, which this package must not import.
+# --------------------------------------------------------------------------- mode tables
 
 
 def _quat_xyzw_axis_angle(axis: tuple[float, float, float], angle: float) -> torch.Tensor:
-    ax = torch.tensor(axis, dtype=torch.float64)
-    ax = ax / torch.linalg.vector_norm(ax)
-    return torch.cat([ax * math.sin(0.5 * angle), torch.tensor([math.cos(0.5 * angle)], dtype=torch.float64)])
-
-
-def _quat_xyzw_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    ax, ay, az, aw = a.unbind(-1)
-    bx, by, bz, bw = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        dim=-1,
-    )
+    return axis_angle_to_quat_xyzw(torch.tensor(axis, dtype=torch.float64),
+                                   torch.tensor(angle, dtype=torch.float64))
 
 
 def _canonical(q: torch.Tensor) -> torch.Tensor:
@@ -182,7 +166,7 @@ def seed_ch7_orientation_modes(dtype: torch.dtype = torch.float64) -> torch.Tens
     """
     down = _quat_xyzw_axis_angle((1.0, 0.0, 0.0), math.pi)
     modes = [
-        _quat_xyzw_multiply(_quat_xyzw_axis_angle((0.0, 0.0, 1.0), k * math.pi / 2), down)
+        quat_xyzw_multiply(_quat_xyzw_axis_angle((0.0, 0.0, 1.0), k * math.pi / 2), down)
         for k in range(4)
     ]
     return _canonical(torch.stack(modes)).to(dtype)
@@ -209,10 +193,10 @@ def seed_ch8_orientation_modes(dtype: torch.dtype = torch.float64) -> torch.Tens
     side = _quat_xyzw_axis_angle((0.0, 1.0, 0.0), math.pi / 2)
     for j in range(4):
         mains.append(
-            _quat_xyzw_multiply(_quat_xyzw_axis_angle((0.0, 0.0, 1.0), j * math.pi / 2), side)
+            quat_xyzw_multiply(_quat_xyzw_axis_angle((0.0, 0.0, 1.0), j * math.pi / 2), side)
         )
     modes = [
-        _quat_xyzw_multiply(m, _quat_xyzw_axis_angle((0.0, 0.0, 1.0), k * math.pi / 2))
+        quat_xyzw_multiply(m, _quat_xyzw_axis_angle((0.0, 0.0, 1.0), k * math.pi / 2))
         for m in mains
         for k in range(4)
     ]

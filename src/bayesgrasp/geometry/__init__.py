@@ -10,6 +10,7 @@ from bayesgrasp.geometry.manifolds import (
 )
 from bayesgrasp.geometry.rotations import (
     angle_to_s1,
+    axis_angle_to_quat_xyzw,
     matrix_to_quat_xyzw,
     quat_xyzw_angle,
     quat_xyzw_conjugate,
@@ -33,6 +34,7 @@ __all__ = [
     "R3S3",
     "R3S1",
     "angle_to_s1",
+    "axis_angle_to_quat_xyzw",
     "matrix_to_quat_xyzw",
     "quat_xyzw_angle",
     "quat_xyzw_conjugate",

@@ -183,6 +183,18 @@ def quat_xyzw_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     return 4.0 * half
 
 
+def axis_angle_to_quat_xyzw(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotation by ``angle`` ``(*,)`` radians about ``axis`` ``(*, 3)`` (any non-zero length) -> ``(*, 4)``."""
+    check_tensor(axis, "axis")
+    check_last_dim(axis, 3, "axis")
+    check_tensor(angle, "angle")
+    norm = torch.linalg.vector_norm(axis, dim=-1, keepdim=True)
+    if bool((norm == 0).any()):
+        raise ValueError("axis must be non-zero")
+    h = 0.5 * angle.unsqueeze(-1)
+    return torch.cat([axis / norm * torch.sin(h), torch.cos(h)], dim=-1)
+
+
 def yaw_to_quat_xyzw(yaw: torch.Tensor) -> torch.Tensor:
     """Rotation by ``yaw`` ``(*,)`` radians about world +z -> ``(*, 4)`` = (0, 0, sin(y/2), cos(y/2))."""
     check_tensor(yaw, "yaw")

@@ -3,7 +3,7 @@
 ``occupancy_default.pt``/``.json``: the default convolutional occupancy network
 (:class:`~bayesgrasp.perception.occupancy.ConvOccupancyNetwork`, float32),
 trained on simulated scenes of the dataset engine; see ``models/README.md`` for
-the commands that reproduce it and ``docs/benchmarks/occupancy.md`` for its
+the commands that reproduce it and ``docs/BENCHMARKS.md (section 4)`` for its
 held-out IoU.
 """
 

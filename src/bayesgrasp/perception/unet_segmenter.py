@@ -577,7 +577,7 @@ def load_default_segmenter() -> UNetSegmenter:
     return model.eval()
 
 
-#: The shipped checkpoint's recipe (see docs/benchmarks/segmenter.md).
+#: The shipped checkpoint's recipe (see docs/BENCHMARKS.md (section 4)).
 DEFAULT_RECIPE: dict[str, Any] = {
     "data_seed": 0,
     "n_scenes": 300,
