@@ -258,9 +258,14 @@ class OccupancyPriorPlanner(PriorSamplingPlanner):
         Raises:
             bayesgrasp.planning.observation.EmptyObservationError: nothing above the table.
         """
+        from bayesgrasp.planning.observation import EmptyObservationError
         from bayesgrasp.planning.observation import Observation as PlanningObservation
 
-        obs = PlanningObservation(observation.depths, observation.K, observation.T_world_cameras)
+        d = observation.depths
+        seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
+        if not seen.any():
+            raise EmptyObservationError("every depth view is empty: nothing to encode")
+        obs = PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen])
         rng_seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
         return obs.point_cloud(self.n_points, rng=rng_seed, table_height=observation.table_height)
 

@@ -1,0 +1,152 @@
+"""``bayesgrasp benchmark`` and ``bayesgrasp benchmark-report``: the clutter-removal benchmark.
+
+``benchmark`` plays rounds of the clutter protocol with one planner on the
+fixed evaluation scene list (``bayesgrasp.benchmark.rounds``), appending the
+per-grasp and per-round logs to ``--out`` after each round, so a rerun with the
+same arguments continues where the last one stopped; it writes
+``summary.md`` and prints the metrics. ``benchmark-report`` puts several such
+folders side by side with the published figures
+(``bayesgrasp.benchmark.report``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+#: Planners the CLI knows; MAP needs the grasp ratio estimator of issue 6.
+PLANNERS: tuple[str, ...] = ("vgn", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6")
+UNAVAILABLE: dict[str, str] = {
+    "map4": "planner 'map4' is not available yet: MAP planning needs a trained grasp ratio estimator "
+    "(issue 6), which this version does not ship",
+    "map6": "planner 'map6' is not available yet: MAP planning needs a trained grasp ratio estimator "
+    "(issue 6), which this version does not ship",
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,2,5"`` -> [0, 2, 5]; ``"3"`` -> [3]; ranges and lists mix."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"--seeds must look like 0-4 or 0,1,2 (ints >= 0), got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must list distinct ints >= 0, got {text!r}")
+    return seeds
+
+
+def make_planner_factory(name: str) -> Callable[[int], object]:
+    """``round_seed -> planner`` for the CLI's planner ``name`` (heavy models are loaded once).
+
+    Raises:
+        ValueError: unknown planner, or one that is not available yet (map4 / map6).
+        FileNotFoundError: VGN's weights are missing.
+    """
+    if name in UNAVAILABLE:
+        raise ValueError(UNAVAILABLE[name])
+    if name == "vgn":
+        from bayesgrasp.benchmark.vgn import VGNPlanner
+
+        vgn = VGNPlanner()  # deterministic: one instance serves every round
+        return lambda seed: vgn
+    if name == "antipodal":
+        from bayesgrasp.benchmark.heuristic import AntipodalHeuristicPlanner
+
+        return lambda seed: AntipodalHeuristicPlanner(seed)
+    if name == "uniform":
+        from bayesgrasp.benchmark.prior_planner import UniformPriorPlanner
+
+        return lambda seed: UniformPriorPlanner(seed, dof=6)
+    if name in ("occupancy4", "occupancy6"):
+        from bayesgrasp.benchmark.prior_planner import OccupancyPriorPlanner
+        from bayesgrasp.models import load_default_occupancy
+
+        net = load_default_occupancy()
+        dof = int(name[-1])
+        return lambda seed: OccupancyPriorPlanner(seed, network=net, dof=dof)
+    raise ValueError(f"--planner must be one of {', '.join(PLANNERS)}, got {name!r}")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "benchmark",
+        help="run the clutter-removal benchmark with one planner (resumable by round)",
+        description="Clutter removal (VGN / GIGA protocol) on the fixed evaluation scenes. Logs go to "
+        "OUT/grasps.csv and OUT/rounds.csv after every round; rerunning the same command continues. "
+        "Example: bayesgrasp benchmark --scene packed --planner vgn --rounds 100 --seeds 0-4 --out runs/vgn",
+    )
+    p.add_argument("--scene", choices=("packed", "pile"), default="packed", help="scene kind (default packed)")
+    p.add_argument("--planner", choices=PLANNERS, required=True,
+                   help="vgn, antipodal (heuristic), uniform (uniform prior sample, 6-DoF), occupancy4 / "
+                   "occupancy6 (occupancy prior sample); map4 / map6 need issue 6's grasp ratio")
+    p.add_argument("--views", choices=("side", "six"), default="side",
+                   help="GIGA's single side view (default) or VGN's six views")
+    p.add_argument("--noise", choices=("none", "dex"), default="none", help="depth noise (default none)")
+    p.add_argument("--rounds", type=int, default=100, help="rounds per seed (default 100)")
+    p.add_argument("--seeds", default="0-4", help="benchmark seeds, e.g. 0-4 (default) or 0,1")
+    p.add_argument("--out", type=Path, required=True, help="output folder (logs, summary.md)")
+    p.add_argument("--objects", default="random_urdfs_test", help="object set (default random_urdfs_test)")
+    p.add_argument("--n-objects", type=int, default=5, help="objects per round (default 5)")
+    p.add_argument("--image-scale", type=float, default=1.0,
+                   help="render at this fraction of 640x480 (default 1.0, the protocol)")
+    p.add_argument("--fresh", action="store_true", help="discard existing logs in --out instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+    r = sub.add_parser(
+        "benchmark-report",
+        help="put several benchmark folders side by side with the published figures",
+        description="Read benchmark output folders and write one Markdown report: this run's planners "
+        "(same scenes) and, separately, the published anchors. "
+        "Example: bayesgrasp benchmark-report runs/vgn runs/antipodal --out report.md",
+    )
+    r.add_argument("folders", nargs="+", type=Path, help="benchmark output folders")
+    r.add_argument("--out", type=Path, required=True, help="Markdown file to write")
+    r.add_argument("--title", default="Clutter removal benchmark", help="report title")
+    r.set_defaults(func=run_report)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from bayesgrasp.benchmark.metrics import markdown_table
+    from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark
+
+    seeds = parse_seeds(args.seeds)
+    if args.rounds < 1:
+        raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
+    config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
+                         views=args.views, noise=args.noise, image_scale=args.image_scale)
+    factory = make_planner_factory(args.planner)
+    bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
+               desc=f"{args.planner} {config.name}", dynamic_ncols=True)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    summaries = run_benchmark(factory, config, seeds, args.rounds, args.out, resume=not args.fresh,
+                              progress=progress)
+    bar.close()
+    print(f"{config.name}, {config.n_objects} objects, seeds {args.seeds}, {args.rounds} rounds per seed "
+          f"-> {args.out}")
+    print(markdown_table(summaries.values()), end="")
+    return 0
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from bayesgrasp.benchmark.report import write_report
+
+    write_report(args.folders, args.out, title=args.title)
+    print(f"wrote {args.out} ({len(args.folders)} folder(s))")
+    return 0

@@ -1,0 +1,63 @@
+"""``bayesgrasp benchmark`` / ``benchmark-report``: real rounds, resume by round, report with published rows."""
+
+from __future__ import annotations
+
+import pytest
+
+from bayesgrasp.benchmark.metrics import read_round_log
+from bayesgrasp.cli import main
+from bayesgrasp.cli.benchmark import parse_seeds
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3") == [3]
+    assert parse_seeds("0,2-3,7") == [0, 2, 3, 7]
+    for bad in ("", "a", "4-2", "0,0", "-1"):
+        with pytest.raises(ValueError, match="--seeds"):
+            parse_seeds(bad)
+
+
+def test_benchmark_runs_resumes_and_reports(tmp_path, capsys):
+    pytest.importorskip("pybullet")
+    out = tmp_path / "occ"
+    args = ["benchmark", "--scene", "packed", "--planner", "occupancy4", "--seeds", "0", "--out", str(out),
+            "--image-scale", "0.5", "--no-progress"]
+    assert main(args + ["--rounds", "1"]) == 0
+    first = read_round_log(out / "rounds.csv")
+    assert [(r.planner, r.seed, r.round_id) for r in first] == [("occupancy4", 0, 0)]
+    assert first[0].n_objects >= 1 and first[0].n_attempts >= 1
+    grasps_before = (out / "grasps.csv").read_text()
+    assert "occupancy4" in capsys.readouterr().out
+    # Rerun with more rounds: round 0 is kept as it is, round 1 is added.
+    assert main(args + ["--rounds", "2"]) == 0
+    second = read_round_log(out / "rounds.csv")
+    assert second[0] == first[0] and [r.round_id for r in second] == [0, 1]
+    assert (out / "grasps.csv").read_text().startswith(grasps_before)
+    assert "| occupancy4 | 1 | 2 |" in (out / "summary.md").read_text()
+    # The same command again plays nothing new.
+    assert main(args + ["--rounds", "2"]) == 0
+    assert read_round_log(out / "rounds.csv") == second
+    capsys.readouterr()
+
+    report = tmp_path / "report.md"
+    assert main(["benchmark-report", str(out), "--out", str(report)]) == 0
+    text = report.read_text()
+    assert "### packed-side-none" in text and "| occupancy4 | 1 | 2 |" in text
+    assert "GIGA (60^3 queries)" in text and "Seed, 6-DoF SNRE" in text
+    assert text.index("This run (same scenes)") < text.index("anchors, not comparable")
+
+
+def test_benchmark_refuses_unavailable_and_bad_arguments(tmp_path, capsys):
+    assert main(["benchmark", "--planner", "map6", "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "map6" in err and "not available yet" in err and "issue 6" in err
+    assert not (tmp_path / "m").exists()
+    assert main(["benchmark", "--planner", "uniform", "--seeds", "x", "--out", str(tmp_path / "u")]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert main(["benchmark", "--planner", "uniform", "--rounds", "0", "--out", str(tmp_path / "u")]) == 2
+    assert "--rounds" in capsys.readouterr().err
+    assert main(["benchmark-report", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r.md")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["benchmark", "--planner", "gpd", "--out", str(tmp_path / "g")])
