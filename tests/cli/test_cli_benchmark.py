@@ -48,10 +48,39 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, capsys):
     assert text.index("This run (same scenes)") < text.index("anchors, not comparable")
 
 
-def test_benchmark_refuses_unavailable_and_bad_arguments(tmp_path, capsys):
-    assert main(["benchmark", "--planner", "map6", "--out", str(tmp_path / "m")]) == 2
-    err = capsys.readouterr().err
-    assert "map6" in err and "not available yet" in err and "issue 6" in err
+@pytest.fixture(scope="module")
+def tiny_grasp_model6(tmp_path_factory):
+    """An untrained 6-DoF GraspModel (shipped occupancy, 2 tiny ratio members) saved as a checkpoint stem."""
+    from bayesgrasp.models import load_default_occupancy
+    from bayesgrasp.nre.checkpoint import save
+    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+    from bayesgrasp.planning.posterior import GraspModel
+
+    stem = tmp_path_factory.mktemp("model") / "tiny6"
+    save(GraspModel(load_default_occupancy(), grasp_ratio_ensemble(6, 2, hidden=(32,)), 6), stem)
+    return stem
+
+
+def test_benchmark_map6_with_model_checkpoint(tmp_path, capsys, tiny_grasp_model6):
+    pytest.importorskip("pybullet")
+    out = tmp_path / "map"
+    args = ["benchmark", "--planner", "map6", "--model", str(tiny_grasp_model6), "--seeds", "0", "--rounds", "1",
+            "--n-objects", "3", "--out", str(out), "--image-scale", "0.5", "--no-progress"]
+    assert main(args) == 0
+    rounds = read_round_log(out / "rounds.csv")
+    assert [(r.planner, r.seed, r.round_id) for r in rounds] == [("map6", 0, 0)]
+    assert rounds[0].n_attempts >= 1 and rounds[0].end_reason != "no_grasp"
+    assert "| map6 | 1 | 1 |" in (out / "summary.md").read_text()
+    assert "map6" in capsys.readouterr().out
+
+
+def test_benchmark_refuses_bad_models_and_arguments(tmp_path, capsys, tiny_grasp_model6):
+    assert main(["benchmark", "--planner", "map6", "--model", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m")]) == 2
+    assert "nowhere.pt not found" in capsys.readouterr().err
+    assert main(["benchmark", "--planner", "map4", "--model", str(tiny_grasp_model6), "--out", str(tmp_path / "m")]) == 2
+    assert "6-DoF grasp model" in capsys.readouterr().err
+    assert main(["benchmark", "--planner", "uniform", "--model", str(tiny_grasp_model6), "--out", str(tmp_path / "m")]) == 2
+    assert "--model only applies to map4 / map6" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
     assert main(["benchmark", "--planner", "uniform", "--seeds", "x", "--out", str(tmp_path / "u")]) == 2
     assert "--seeds" in capsys.readouterr().err

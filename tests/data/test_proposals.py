@@ -185,3 +185,106 @@ def test_bad_input_is_refused_by_name() -> None:
         build_proposal({"type": "nope"})
     with pytest.raises(ValueError, match="unknown keys"):
         build_proposal({"type": "uniform", "lo": [0, 0, 0]})
+
+
+def _mass_in_box(prop, ctx, lo, hi, dof: int, n: int = 20000, seed: int = 11):
+    """(P_q(box) from q's samples, E_u[q / u 1_box] from q's density, combined standard error)."""
+    s = prop.sample(n, seed, ctx)
+    inside = ((s.position >= lo) & (s.position <= hi)).all(-1).double()
+    box = UniformBox(lo, hi)
+    g = torch.Generator().manual_seed(seed + 1)
+    x = box.sample((n,), generator=g).to(torch.float64)
+    if dof == 4:
+        other = ((torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * math.pi)[:, None]
+        log_u = box.log_prob(x) - math.log(2 * math.pi)
+    else:
+        other = UniformSphere(3, dtype=torch.float64).sample((n,), generator=g)
+        log_u = box.log_prob(x) - UniformSphere(3, dtype=torch.float64).log_area
+    ratio = torch.exp(prop.log_prob(torch.cat([x, other], -1), ctx) - log_u)
+    se = math.sqrt(float(inside.var()) / n + float(ratio.var()) / n)
+    return float(inside.mean()), float(ratio.mean()), se
+
+
+def test_top_down_surface_density_matches_its_sampler() -> None:
+    from bayesgrasp.data.proposals import TopDownSurfaceProposal
+
+    prop = TopDownSurfaceProposal(sigma=0.02, standoff_min=0.0, standoff_max=0.03)
+    ctx = _context()
+    lo = torch.tensor([0.10, 0.10, 0.06], dtype=torch.float64)
+    hi = torch.tensor([0.20, 0.20, 0.16], dtype=torch.float64)
+    p_box, est, se = _mass_in_box(prop, ctx, lo, hi, dof=4)
+    assert 0.5 < p_box < 0.999
+    assert abs(est - p_box) < 4 * se, (est, p_box)
+    b = prop.sample(200, 0, ctx)
+    # Only the upward-facing point is a candidate: palms sit above it.
+    assert b.angle is not None and float(b.position[:, 2].mean()) > 0.10
+    torch.testing.assert_close(b.quat_xyzw, __import__("bayesgrasp.geometry.rotations", fromlist=["x"]).top_down_angle_to_quat_xyzw(b.angle))
+
+
+def _box_cloud() -> ProposalContext:
+    """A 6 x 4 x 7 cm box's visible faces as a point cloud (what the occupancy network encodes)."""
+    g = torch.Generator().manual_seed(3)
+    c, h = torch.tensor([0.15, 0.15, 0.085], dtype=torch.float64), torch.tensor([0.03, 0.02, 0.035], dtype=torch.float64)
+    faces = []
+    for axis, sign in ((2, 1.0), (0, -1.0), (1, -1.0)):
+        p = (torch.rand(700, 3, generator=g, dtype=torch.float64) * 2 - 1) * h + c
+        p[:, axis] = c[axis] + sign * h[axis]
+        faces.append(p)
+    pts = torch.cat(faces)
+    nrm = torch.zeros_like(pts)
+    for k, (axis, sign) in enumerate(((2, 1.0), (0, -1.0), (1, -1.0))):
+        nrm[700 * k:700 * (k + 1), axis] = sign
+    return ProposalContext(pts, nrm, {"points": pts.numpy().astype("float32")})
+
+
+@pytest.mark.parametrize("dof", [4, 6])
+def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int) -> None:
+    from bayesgrasp.data.proposals import OccupancyPriorProposal
+
+    prop = OccupancyPriorProposal(dof)
+    ctx = _box_cloud()
+    lo = torch.tensor(LOW, dtype=torch.float64)
+    hi = torch.tensor(HIGH, dtype=torch.float64)
+    # Over the prior's whole box the mass is 1 (the fingertip centre never leaves it; x can, by 5 cm,
+    # so integrate x over the box grown by the fingertip offset).
+    grown_lo, grown_hi = lo - 0.05, hi + 0.05
+    p_box, est, se = _mass_in_box(prop, ctx, grown_lo, grown_hi, dof, n=40000)
+    assert p_box == 1.0
+    assert abs(est - 1.0) < 4 * se + 0.03, est  # + the normaliser's own Monte Carlo error (~2 %)
+    b = prop.sample(300, 5, ctx)
+    torch.testing.assert_close(b.log_q, prop.log_prob(b.h, ctx))
+    assert prop.name == "occupancy_prior" and (b.angle is not None) == (dof == 4)
+
+
+def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_high(tmp_path) -> None:
+    from bayesgrasp.data.proposals import MixtureProposal, OccupancyPriorProposal, RatioPosteriorProposal
+    from bayesgrasp.models import load_default_occupancy
+    from bayesgrasp.nre import checkpoint
+    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+    from bayesgrasp.planning.posterior import GraspModel
+
+    model = GraspModel(load_default_occupancy(), grasp_ratio_ensemble(6, 1, hidden=(16,), seed=4), 6)
+    with torch.no_grad():  # log r = 3 (z_scaled + 1) + b: prefers high grasps (input 2 = scaled x_z)
+        first, last = model.ratio.members[0].mlp[0], model.ratio.members[0].mlp[-1]
+        first.weight.zero_()
+        first.bias.zero_()
+        first.weight[0, 2], first.bias[0] = 1.0, 1.0
+        last.weight.zero_()
+        last.weight[0, 0] = 3.0
+    ctx = _box_cloud()
+    checkpoint.save(model, tmp_path / "m")
+    prop = RatioPosteriorProposal(str(tmp_path / "m"), dof=6, n_candidates=4096)
+    lo, hi = torch.tensor(LOW, dtype=torch.float64) - 0.05, torch.tensor(HIGH, dtype=torch.float64) + 0.05
+    p_box, est_mass, se = _mass_in_box(prop, ctx, lo, hi, 6, n=20000)
+    assert abs(est_mass - 1.0) < 4 * se + 0.03, est_mass  # Z_r is estimated, q integrates to 1
+    prior_z = OccupancyPriorProposal(6).sample(4000, 1, ctx).position[:, 2].mean()
+    post_z = prop.sample(4000, 1, ctx).position[:, 2].mean()
+    assert float(post_z) > float(prior_z) + 0.005, (float(post_z), float(prior_z))
+    mix = MixtureProposal([OccupancyPriorProposal(6), prop], [0.5, 0.5])
+    b = mix.sample(64, 0, ctx)
+    assert sorted(set(b.names)) == ["occupancy_prior", "posterior"] and len(b.names) == 64
+    torch.testing.assert_close(b.log_q, mix.log_prob(b.h, ctx))
+    with pytest.raises(ValueError, match="sha256"):
+        RatioPosteriorProposal(str(tmp_path / "m"), dof=6, sha256="0" * 64).sample(2, 0, ctx)
+    with pytest.raises(ValueError, match="6-DoF model"):
+        RatioPosteriorProposal(str(tmp_path / "m"), dof=4).sample(2, 0, ctx)

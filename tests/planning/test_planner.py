@@ -56,7 +56,8 @@ def rigid(yaw: float, t) -> np.ndarray:
 def test_map_finds_the_analytic_optimum_and_beats_every_initial_sample(dof):
     T_ww = rigid(0.4, (0.3, -0.1, 0.7))
     post = analytic_posterior(dof, T_ww)
-    result = plan_posterior(post, generator=0, n_success_samples=500, steps=100 if dof == 4 else 150)
+    # The seed's Ch. 10 recipe: 20 best of 1800 prior samples.
+    result = plan_posterior(post, generator=0, n_success_samples=500, n_prior=1800, k=20, steps=100 if dof == 4 else 150)
     assert result.prior_values.shape == (1800,)
     assert result.map_result.points.shape[0] == 20
     best = result.best

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from bayesgrasp import __version__
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "train_occupancy", "benchmark")
+SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "train_occupancy", "train_grasp", "snre", "benchmark", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,18 +12,19 @@ folders side by side with the published figures
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-#: Planners the CLI knows; MAP needs the grasp ratio estimator of issue 6.
+if TYPE_CHECKING:
+    from bayesgrasp.planning.posterior import GraspModel
+
+#: Planners the CLI knows.
 PLANNERS: tuple[str, ...] = ("vgn", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6")
-UNAVAILABLE: dict[str, str] = {
-    "map4": "planner 'map4' is not available yet: MAP planning needs a trained grasp ratio estimator "
-    "(issue 6), which this version does not ship",
-    "map6": "planner 'map6' is not available yet: MAP planning needs a trained grasp ratio estimator "
-    "(issue 6), which this version does not ship",
-}
+#: Planners listed but not runnable in this version (name -> why); none at present.
+UNAVAILABLE: dict[str, str] = {}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -46,15 +47,60 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def make_planner_factory(name: str) -> Callable[[int], object]:
-    """``round_seed -> planner`` for the CLI's planner ``name`` (heavy models are loaded once).
+def load_grasp_model(dof: int, stem: str | os.PathLike[str] | None = None, *, option: str = "--model") -> GraspModel:
+    """The grasp model of ``dof``: the checkpoint ``stem`` (``bayesgrasp.nre.checkpoint``) or the shipped one.
+
+    ``option`` names the command-line flag in error messages.
 
     Raises:
-        ValueError: unknown planner, or one that is not available yet (map4 / map6).
-        FileNotFoundError: VGN's weights are missing.
+        FileNotFoundError: no such checkpoint, or no shipped model of that DoF.
+        TypeError: the checkpoint is not a GraspModel.
+        ValueError: the checkpoint's model has another DoF.
+    """
+    if stem is None:
+        from bayesgrasp.models import load_default_grasp_model
+
+        try:
+            return load_default_grasp_model(dof)
+        except FileNotFoundError as err:
+            raise FileNotFoundError(f"{err}; train one or pass {option} STEM (a GraspModel checkpoint)") from None
+    from bayesgrasp.nre.checkpoint import load
+    from bayesgrasp.planning.posterior import GraspModel
+
+    base = Path(stem)
+    if base.suffix in (".pt", ".json"):
+        base = base.with_suffix("")
+    for ext in (".pt", ".json"):
+        if not base.with_name(base.name + ext).is_file():
+            raise FileNotFoundError(f"{option} {stem}: {base.name}{ext} not found in {base.parent}")
+    model = load(base)
+    if not isinstance(model, GraspModel):
+        raise TypeError(f"{option} {stem} holds a {type(model).__name__}, not a GraspModel")
+    if model.dof != dof:
+        raise ValueError(f"{option} {stem} is a {model.dof}-DoF grasp model, {dof}-DoF needed")
+    return model.eval()
+
+
+def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None) -> Callable[[int], object]:
+    """``round_seed -> planner`` for the CLI's planner ``name`` (heavy models are loaded once).
+
+    Args:
+        name: one of :data:`PLANNERS`.
+        model: checkpoint stem of the grasp model for map4 / map6 (default the shipped one).
+
+    Raises:
+        ValueError: unknown planner, one that is not available, or ``model`` with a planner that takes none.
+        FileNotFoundError: VGN's weights or the grasp model are missing.
     """
     if name in UNAVAILABLE:
         raise ValueError(UNAVAILABLE[name])
+    if model is not None and name not in ("map4", "map6"):
+        raise ValueError(f"--model only applies to map4 / map6, not --planner {name}")
+    if name in ("map4", "map6"):
+        from bayesgrasp.benchmark.map_planner import MAPPlanner
+
+        grasp_model = load_grasp_model(int(name[-1]), model)
+        return lambda seed: MAPPlanner(grasp_model, seed=seed)
     if name == "vgn":
         from bayesgrasp.benchmark.vgn import VGNPlanner
 
@@ -89,7 +135,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", choices=("packed", "pile"), default="packed", help="scene kind (default packed)")
     p.add_argument("--planner", choices=PLANNERS, required=True,
                    help="vgn, antipodal (heuristic), uniform (uniform prior sample, 6-DoF), occupancy4 / "
-                   "occupancy6 (occupancy prior sample); map4 / map6 need issue 6's grasp ratio")
+                   "occupancy6 (occupancy prior sample), map4 / map6 (MAP of the grasp posterior)")
     p.add_argument("--views", choices=("side", "six"), default="side",
                    help="GIGA's single side view (default) or VGN's six views")
     p.add_argument("--noise", choices=("none", "dex"), default="none", help="depth noise (default none)")
@@ -100,6 +146,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-objects", type=int, default=5, help="objects per round (default 5)")
     p.add_argument("--image-scale", type=float, default=1.0,
                    help="render at this fraction of 640x480 (default 1.0, the protocol)")
+    p.add_argument("--model", default=None, metavar="STEM",
+                   help="map4 / map6: grasp model checkpoint stem (STEM.pt + STEM.json; default the shipped model)")
     p.add_argument("--fresh", action="store_true", help="discard existing logs in --out instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -128,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
                          views=args.views, noise=args.noise, image_scale=args.image_scale)
-    factory = make_planner_factory(args.planner)
+    factory = make_planner_factory(args.planner, args.model)
     bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
                desc=f"{args.planner} {config.name}", dynamic_ncols=True)
 

@@ -26,7 +26,8 @@ Per scene (``seed``):
    ``proposal_points``/``proposal_normals``), and label
    each with :func:`~bayesgrasp.sim.lift.lift_test` (which restores the world
    after every trial), recording position, quat_xyzw (+ angle for 4-DoF),
-   label, width, reason code, ``log_q`` and the proposal's name.
+   label, width, reason code, ``log_q`` and the name of the proposal (of the
+   mixture component that drew it, for mixtures).
 
 Shard arrays (S scenes, G grasps, V views; see :func:`generate_shard`):
 ``scene_seed (S,) int64``, ``scene_json (S,) str``, ``n_objects (S,)``,
@@ -81,7 +82,7 @@ __all__ = [
 ]
 
 #: Names of the configurations shipped in ``bayesgrasp/configs``.
-SHIPPED_CONFIGS = ("single_depth", "single_tsdf", "packed_depth", "occupancy")
+SHIPPED_CONFIGS = ("single_depth", "single_tsdf", "packed_depth", "occupancy", "grasp4_packed", "grasp6_packed")
 
 # Streams of derive_seed: fixed forever, or old datasets stop being reproducible.
 _STREAM_NOISE, _STREAM_CLOUD, _STREAM_OCC, _STREAM_GRASPS, _STREAM_VIEWS = 1, 2, 3, 4, 5
@@ -461,7 +462,7 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         "position": pos.astype(np.float64), "quat_xyzw": quat.astype(np.float64),
         "label": label, "width": width, "reason": reason, "valid": valid_rows, "n_steps": steps,
         "log_q": batch.log_q.numpy().astype(np.float64),
-        "proposal": np.asarray([prop.name] * n, dtype=object),
+        "proposal": np.asarray(batch.names if batch.names is not None else [prop.name] * n, dtype=object),
     }
     if prop.dof == 4:
         grasps["angle"] = batch.angle.numpy().astype(np.float64)

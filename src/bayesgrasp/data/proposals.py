@@ -46,7 +46,12 @@ import numpy as np
 import torch
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
-from bayesgrasp.distributions import PowerSpherical, ProductDistribution, UniformBox, UniformSphere
+from bayesgrasp.distributions import (
+    PowerSpherical,
+    ProductDistribution,
+    UniformBox,
+    UniformSphere,
+)
 from bayesgrasp.distributions.power_spherical import power_spherical_log_normalizer
 from bayesgrasp.geometry.rotations import (
     matrix_to_quat_xyzw,
@@ -57,17 +62,20 @@ from bayesgrasp.geometry.rotations import (
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
+    "LOG_SO3_TO_S3",
     "GraspBatch",
+    "MixtureProposal",
+    "OccupancyPriorProposal",
+    "PosteriorProposal",
+    "PriorProposal",
     "Proposal",
     "ProposalContext",
-    "PriorProposal",
-    "TopDownProposal",
+    "RatioPosteriorProposal",
     "SurfaceNormalProposal",
-    "MixtureProposal",
-    "PosteriorProposal",
+    "TopDownProposal",
+    "TopDownSurfaceProposal",
     "build_proposal",
     "uniform_prior",
-    "LOG_SO3_TO_S3",
 ]
 
 #: Default sampling volume of grasp positions (the protocol's cropping volume), m.
@@ -89,12 +97,15 @@ class GraspBatch:
         quat_xyzw: (n, 4) float64 grasp-frame orientations.
         angle: (n,) float64 S^1 angle for 4-DoF proposals, else None.
         log_q: (n,) float64 log density of the proposal at each grasp.
+        names: (n,) which component drew each grasp (mixtures), else None;
+            ``log_q`` is always the density of the whole proposal.
     """
 
     position: torch.Tensor
     quat_xyzw: torch.Tensor
     angle: torch.Tensor | None
     log_q: torch.Tensor
+    names: list[str] | None = None
 
     def __len__(self) -> int:
         return int(self.position.shape[0])
@@ -418,6 +429,7 @@ class MixtureProposal(Proposal):
         k = torch.multinomial(self.weights, n, replacement=True, generator=g) if n else torch.zeros(0, dtype=torch.long)
         counts = torch.bincount(k, minlength=len(self.components)).tolist()
         parts = [c.sample(m, g, context) for c, m in zip(self.components, counts)]
+        names = [nm for c, p, m in zip(self.components, parts, counts) for nm in (p.names or [c.name] * m)]
         pos = torch.cat([p.position for p in parts])
         quat = torch.cat([p.quat_xyzw for p in parts])
         angle = torch.cat([p.angle for p in parts]) if self.dof == 4 else None
@@ -425,7 +437,7 @@ class MixtureProposal(Proposal):
         pos, quat = pos[perm], quat[perm]
         angle = angle[perm] if angle is not None else None
         h = torch.cat([pos, angle.unsqueeze(-1)], -1) if angle is not None else torch.cat([pos, quat], -1)
-        return GraspBatch(pos, quat, angle, self.log_prob(h, context))
+        return GraspBatch(pos, quat, angle, self.log_prob(h, context), [names[i] for i in perm.tolist()])
 
     def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
         h = self._check_h(h)
@@ -476,6 +488,312 @@ class PosteriorProposal(Proposal):
         return torch.as_tensor(self._resolve(context).log_prob(h), dtype=torch.float64).reshape(h.shape[0])
 
 
+class TopDownSurfaceProposal(Proposal):
+    """4-DoF top-down grasps above observed upward-facing surface points, with an exact density.
+
+    The top-down counterpart of :class:`SurfaceNormalProposal`, defined as the
+    mixture (uniform over the M candidate points i)
+
+        q(x, a) = (1 / M) sum_i q_x(x | p_i) / (2 pi),
+
+    with the angle uniform on S^1 and the palm at ``p_i + d e_z`` (world up),
+    ``d ~ U[standoff_min, standoff_max]``, blurred by an isotropic Gaussian of
+    std ``sigma``: the same closed form as the 6-DoF heuristic with the
+    approach axis fixed to world -z.  Candidates are the context points whose
+    normal has ``n_z >= min_normal_z`` (tops of objects seen from the side);
+    all points when none qualify.  ``q > 0`` everywhere on R^3 x S^1.
+    """
+
+    dof = 4
+    needs_context = True
+
+    def __init__(self, *, sigma: float = 0.004, standoff_min: float = 0.025, standoff_max: float = 0.05,
+                 min_normal_z: float = 0.5, max_points: int = 1024, name: str = "top_down_surface") -> None:
+        if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"sigma must be finite and > 0, got {sigma!r}")
+        if not (0 <= standoff_min < standoff_max and math.isfinite(standoff_max)):
+            raise ValueError(f"need 0 <= standoff_min < standoff_max, got {standoff_min!r}, {standoff_max!r}")
+        if not (isinstance(min_normal_z, (int, float)) and -1.0 <= min_normal_z <= 1.0):
+            raise ValueError(f"min_normal_z must be in [-1, 1], got {min_normal_z!r}")
+        if int(max_points) != max_points or max_points < 1:
+            raise ValueError(f"max_points must be a positive integer, got {max_points!r}")
+        self.sigma = float(sigma)
+        self.standoff = (float(standoff_min), float(standoff_max))
+        self.min_normal_z = float(min_normal_z)
+        self.max_points = int(max_points)
+        self.name = name
+
+    def _points(self, context: ProposalContext | None) -> torch.Tensor:
+        ctx = self._context(context)
+        up = ctx.normals[:, 2] >= self.min_normal_z
+        P = ctx.points[up] if bool(up.any()) else ctx.points
+        stride = max(1, -(-P.shape[0] // self.max_points))
+        return P[::stride]
+
+    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
+        n = _check_n(n)
+        g = torch_generator(generator)
+        P = self._points(context)
+        i = torch.randint(P.shape[0], (n,), generator=g)
+        lo, hi = self.standoff
+        d = lo + (hi - lo) * torch.rand(n, generator=g, dtype=torch.float64)
+        x = P[i] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        x[:, 2] += d
+        angle = (torch.rand(n, generator=g, dtype=torch.float64) * 2.0 - 1.0) * math.pi
+        h = torch.cat([x, angle.unsqueeze(-1)], dim=-1)
+        return GraspBatch(x, top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+
+    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
+        h = self._check_h(h)
+        P = self._points(context)
+        lo, hi, s = self.standoff[0], self.standoff[1], self.sigma
+        out = []
+        for a in range(0, h.shape[0], 512):
+            diff = h[a:a + 512, None, :3] - P[None, :, :]  # (c, M, 3)
+            t = diff[..., 2]  # height of the palm above the point (approach is -z)
+            r2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
+            log_perp = -r2 / (2 * s * s) - math.log(2 * math.pi * s * s)
+            log_along = _log_ndtr_diff((t - lo) / s, (t - hi) / s) - math.log(hi - lo)
+            out.append(torch.logsumexp(log_perp + log_along, dim=-1) - math.log(P.shape[0]) - math.log(2 * math.pi))
+        if not out:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.cat(out)
+
+
+class OccupancyPriorProposal(Proposal):
+    """The planner's own prior p(h | o = 1, P) as a proposal (the seed's p_0), normalised.
+
+    The scene's observed point cloud (``context.observation["points"]``, the
+    noisy cloud the planner conditions on) is encoded by an occupancy network
+    (default: the shipped one), and grasps are drawn exactly (rejection) from
+    :class:`~bayesgrasp.distributions.occupancy_prior.OccupancyGraspPrior`.
+    ``log_q`` includes ``-log Z`` with Z estimated by Monte Carlo from
+    ``n_normalizer`` uniform points (seeded by ``normalizer_seed``, so the
+    recorded density is a deterministic function of the scene); its relative
+    standard error is about ``sqrt((1 - Z) / (n Z))`` (~2 % for Z = 0.1 and
+    n = 2^15).  Mix it with a heuristic to keep importance weights to the
+    prior bounded (by ``1 / w_prior``).
+
+    Args:
+        dof: 4 (R^3 x S^1, h stored as position + angle) or 6.
+        low, high: the prior's box for the fingertip centre (m).
+        fingertip_offset: d of c(h) = x + d R e_z.
+        network: an occupancy network (``encode``, ``log_occupancy``); None
+            loads :func:`~bayesgrasp.models.load_default_occupancy` on first use.
+    """
+
+    needs_context = True
+
+    def __init__(self, dof: int = 6, *, low: Sequence[float] | None = None, high: Sequence[float] | None = None,
+                 fingertip_offset: float | None = None, n_normalizer: int = 32768, normalizer_seed: int = 0,
+                 network: Any | None = None, name: str = "occupancy_prior") -> None:
+        from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET
+        from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW
+
+        if dof not in (4, 6):
+            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        if isinstance(n_normalizer, bool) or not isinstance(n_normalizer, int) or n_normalizer < 2:
+            raise ValueError(f"n_normalizer must be an int >= 2, got {n_normalizer!r}")
+        self.dof = dof
+        self.low = tuple(CROP_LOW if low is None else low)
+        self.high = tuple(CROP_HIGH if high is None else high)
+        _box(self.low, self.high)
+        self.fingertip_offset = PANDA_FINGERTIP_OFFSET if fingertip_offset is None else float(fingertip_offset)
+        self.n_normalizer, self.normalizer_seed = n_normalizer, int(normalizer_seed)
+        self.network = network
+        self.name = name
+        self._cache: tuple[int, Any] | None = None
+
+    def prior(self, context: ProposalContext | None) -> Any:
+        """The normalised OccupancyGraspPrior of this context (built once per context)."""
+        from bayesgrasp.distributions.occupancy_prior import (
+            OccupancyGraspPrior,
+            OccupancyPointPrior,
+            network_log_occupancy,
+        )
+
+        ctx = self._context(context)
+        if self._cache is not None and self._cache[0] == id(ctx):
+            return self._cache[1]
+        points = ctx.observation.get("points")
+        if points is None:
+            raise ValueError("the occupancy_prior proposal needs the observed point cloud (config point_cloud)")
+        if self.network is None:
+            from bayesgrasp.models import load_default_occupancy
+
+            self.network = load_default_occupancy()
+        net = self.network
+        dtype = next(net.parameters()).dtype
+        with torch.no_grad():
+            planes = net.encode(torch.as_tensor(np.asarray(points), dtype=dtype)[None])
+        point_prior = OccupancyPointPrior(network_log_occupancy(net, planes), self.low, self.high)
+        est = point_prior.estimate_log_normalizer(self.n_normalizer, generator=self.normalizer_seed)
+        prior = OccupancyGraspPrior(point_prior.with_log_normalizer(min(est.log_z, 0.0)), self.dof,
+                                    fingertip_offset=self.fingertip_offset)
+        self._cache = (id(ctx), prior)
+        return prior
+
+    def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
+        if self.dof == 6:
+            return h
+        a = h[:, 3]
+        return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
+
+    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
+        n = _check_n(n)
+        g = torch_generator(generator)
+        prior = self.prior(context)
+        with torch.no_grad():
+            hp = prior.sample((n,), generator=g).to(torch.float64)
+        if self.dof == 6:
+            q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
+            h = torch.cat([hp[:, :3], q], dim=-1)
+            return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, self.log_prob(h, context))
+        angle = torch.atan2(hp[:, 4], hp[:, 3])
+        h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
+        return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+
+    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
+        h = self._check_h(h)
+        prior = self.prior(context)
+        with torch.no_grad():
+            return prior.log_prob(self._to_prior_h(h)).to(torch.float64)
+
+
+class RatioPosteriorProposal(Proposal):
+    """A trained model's posterior q(h) = r(S = 1 | h, obs) p(h | o = 1, P) / Z_r (the seed's SNRE rounds).
+
+    ``model`` is a :class:`~bayesgrasp.planning.posterior.GraspModel` (or the
+    stem of its checkpoint, loaded lazily in the worker that needs it and
+    checked against ``sha256`` when given).  Per scene, the prior is the
+    normalised occupancy grasp prior of :class:`OccupancyPriorProposal` built
+    from the model's own occupancy network, and
+
+    - ``Z_r = E_p[r(S = 1 | h, obs)]`` is estimated once from ``n_candidates``
+      prior draws seeded by ``normalizer_seed`` (so ``log_prob`` is a
+      deterministic function of the scene; Z_r = 1 for a calibrated ratio);
+    - draws are sampling-importance-resampling: ``n_candidates`` fresh prior
+      draws, resampled with replacement in proportion to r.  SIR's draws
+      follow q exactly only as ``n_candidates`` grows (for finite pools they
+      are slightly closer to the prior); the recorded ``log_q`` is q's
+      density.  Mix this proposal with the prior (``occupancy_prior``) so the
+      importance weights stay bounded (``w <= 1 / w_prior``) whatever the
+      ratio does.
+    """
+
+    needs_context = True
+
+    def __init__(self, model: Any, *, dof: int | None = None, sha256: str | None = None, n_candidates: int = 8192,
+                 normalizer_seed: int = 0, n_normalizer: int = 32768, name: str = "posterior") -> None:
+        if isinstance(n_candidates, bool) or not isinstance(n_candidates, int) or n_candidates < 2:
+            raise ValueError(f"n_candidates must be an int >= 2, got {n_candidates!r}")
+        if isinstance(model, (str, bytes)) or hasattr(model, "__fspath__"):
+            from pathlib import Path
+
+            self._stem, self._model = str(Path(model)), None
+            if dof is None:
+                raise ValueError("dof is needed when the model is given as a checkpoint path")
+        else:
+            if not (hasattr(model, "ratio") and hasattr(model, "occupancy") and hasattr(model, "dof")):
+                raise TypeError(f"model must be a GraspModel or a checkpoint stem, got {type(model).__name__}")
+            self._stem, self._model = None, model
+            if dof is not None and dof != model.dof:
+                raise ValueError(f"dof {dof} differs from the model's {model.dof}")
+            dof = model.dof
+        if dof not in (4, 6):
+            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        self.dof, self.sha256, self.n_candidates = dof, sha256, n_candidates
+        self.normalizer_seed, self.n_normalizer, self.name = int(normalizer_seed), n_normalizer, name
+        self._prior_prop: OccupancyPriorProposal | None = None
+        self._cache: tuple[int, Any, torch.Tensor, float] | None = None
+
+    @property
+    def model(self) -> Any:
+        if self._model is None:
+            import hashlib
+
+            from bayesgrasp.nre import checkpoint
+
+            if self.sha256 is not None:
+                from pathlib import Path
+
+                digest = hashlib.sha256(Path(self._stem + ".pt").read_bytes()).hexdigest()
+                if digest != self.sha256:
+                    raise ValueError(f"{self._stem}.pt has sha256 {digest}, the proposal expects {self.sha256}")
+            model = checkpoint.load(self._stem).eval()
+            if getattr(model, "dof", None) != self.dof:
+                raise ValueError(f"{self._stem} is a {getattr(model, 'dof', '?')}-DoF model, the proposal is {self.dof}-DoF")
+            self._model = model
+        return self._model
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_cache"] = None
+        if state["_stem"] is not None:
+            state["_model"] = None  # workers load it themselves
+        return state
+
+    def _scene(self, context: ProposalContext | None) -> tuple[Any, torch.Tensor, float]:
+        from bayesgrasp.nre.grasp_estimators import planes_to_tensor
+
+        ctx = self._context(context)
+        if self._cache is not None and self._cache[0] == id(ctx):
+            return self._cache[1:]
+        model = self.model
+        if self._prior_prop is None:
+            self._prior_prop = OccupancyPriorProposal(self.dof, n_normalizer=self.n_normalizer, network=model.occupancy,
+                                                      fingertip_offset=model.fingertip_offset,
+                                                      low=model.prior_low, high=model.prior_high)
+        prior = self._prior_prop.prior(ctx)
+        dtype = next(model.occupancy.parameters()).dtype
+        points = torch.as_tensor(np.asarray(ctx.observation["points"]), dtype=dtype)
+        with torch.no_grad():
+            x_emb = model.ratio.embed_x(planes_to_tensor(model.occupancy.encode(points[None])))[0]
+            pool = prior.sample((self.n_candidates,), generator=self.normalizer_seed)
+            log_z = float(torch.logsumexp(self._log_r_prior_form(pool, x_emb), 0) - math.log(self.n_candidates))
+        self._cache = (id(ctx), prior, x_emb, log_z)
+        return prior, x_emb, log_z
+
+    def _log_r_prior_form(self, hp: torch.Tensor, x_emb: torch.Tensor) -> torch.Tensor:
+        model = self.model
+        dtype = next(model.ratio.parameters()).dtype
+        theta = hp.to(dtype)
+        if getattr(model, "labelled", True):  # theta = [h, S = 1]
+            theta = torch.cat([theta, torch.ones(hp.shape[0], 1, dtype=dtype)], dim=-1)
+        return model.ratio.forward_embedded(theta, x_emb).to(torch.float64)
+
+    def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
+        if self.dof == 6:
+            return h
+        a = h[:, 3]
+        return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
+
+    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
+        n = _check_n(n)
+        g = torch_generator(generator)
+        prior, x_emb, _ = self._scene(context)
+        with torch.no_grad():
+            pool = prior.sample((self.n_candidates,), generator=g).to(torch.float64)
+            logits = self._log_r_prior_form(pool, x_emb)
+            idx = torch.multinomial(torch.softmax(logits, 0), n, replacement=True, generator=g) if n else \
+                torch.zeros(0, dtype=torch.long)
+        hp = pool[idx]
+        if self.dof == 6:
+            q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
+            h = torch.cat([hp[:, :3], q], dim=-1)
+            return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, self.log_prob(h, context))
+        angle = torch.atan2(hp[:, 4], hp[:, 3])
+        h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
+        return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+
+    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
+        h = self._check_h(h)
+        prior, x_emb, log_z = self._scene(context)
+        hp = self._to_prior_h(h)
+        with torch.no_grad():
+            return (prior.log_prob(hp).to(torch.float64) + self._log_r_prior_form(hp, x_emb) - log_z)
+
+
 def top_down_angle(quat_xyzw: torch.Tensor) -> torch.Tensor:
     """The S^1 angle (n,) of top-down grasp quaternions (n, 4)."""
     return quat_xyzw_to_top_down_angle(quat_xyzw)
@@ -487,8 +805,10 @@ def build_proposal(spec: Mapping[str, Any]) -> Proposal:
     ``{"type": "uniform", "low": [..], "high": [..]}``,
     ``{"type": "top_down", "low", "high"}``,
     ``{"type": "surface", "kappa", "sigma", "standoff_min", "standoff_max", "max_points"}``,
+    ``{"type": "top_down_surface", "sigma", "standoff_min", "standoff_max", "min_normal_z"}`` (4-DoF),
+    ``{"type": "occupancy_prior", "dof", "low", "high", "n_normalizer"}`` (the shipped occupancy network),
+    ``{"type": "posterior", "model": STEM, "dof", "sha256", "n_candidates"}`` (a trained GraspModel's posterior),
     ``{"type": "mixture", "components": [spec, ...], "weights": [..]}``.
-    A trained posterior has no JSON form: pass a :class:`PosteriorProposal` object.
     """
     if not isinstance(spec, Mapping):
         raise TypeError(f"proposal spec must be a mapping, got {type(spec).__name__}")
@@ -504,11 +824,20 @@ def build_proposal(spec: Mapping[str, Any]) -> Proposal:
     elif kind == "surface":
         out = SurfaceNormalProposal(**spec, **kw)
         spec = {}
+    elif kind == "top_down_surface":
+        out = TopDownSurfaceProposal(**spec, **kw)
+        spec = {}
+    elif kind == "occupancy_prior":
+        out = OccupancyPriorProposal(**spec, **kw)
+        spec = {}
+    elif kind == "posterior":
+        out = RatioPosteriorProposal(spec.pop("model"), **spec, **kw)
+        spec = {}
     elif kind == "mixture":
         comps = [build_proposal(c) for c in spec.pop("components", [])]
         out = MixtureProposal(comps, spec.pop("weights", None), **kw)
     else:
-        raise ValueError(f"proposal type must be one of uniform, top_down, surface, mixture; got {kind!r}")
+        raise ValueError(f"proposal type must be one of uniform, top_down, surface, top_down_surface, occupancy_prior, posterior, mixture; got {kind!r}")
     if spec:
         raise ValueError(f"unknown keys in the {kind} proposal spec: {sorted(spec)}")
     return out

@@ -15,8 +15,17 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the network module imports torch: keep this package light
     from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+    from bayesgrasp.planning.posterior import GraspModel
 
-__all__ = ["MODELS_DIR", "DEFAULT_OCCUPANCY_STEM", "DEFAULT_OCCUPANCY_SHA256", "load_default_occupancy"]
+__all__ = [
+    "DEFAULT_GRASP_SHA256",
+    "DEFAULT_OCCUPANCY_SHA256",
+    "DEFAULT_OCCUPANCY_STEM",
+    "MODELS_DIR",
+    "default_grasp_stem",
+    "load_default_grasp_model",
+    "load_default_occupancy",
+]
 
 MODELS_DIR: Path = Path(__file__).resolve().parent
 """Folder of the shipped checkpoints."""
@@ -41,7 +50,7 @@ def load_default_occupancy() -> ConvOccupancyNetwork:
             from :data:`DEFAULT_OCCUPANCY_SHA256` or from the JSON's record.
     """
     from bayesgrasp.nre.checkpoint import CheckpointError, load, read_metadata
-    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork  # noqa: F811
+    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
 
     pt = DEFAULT_OCCUPANCY_STEM.with_name(DEFAULT_OCCUPANCY_STEM.name + ".pt")
     if not pt.is_file():
@@ -60,3 +69,45 @@ def load_default_occupancy() -> ConvOccupancyNetwork:
         raise CheckpointError(f"{DEFAULT_OCCUPANCY_STEM}.json describes {type(net).__name__}, "
                               "not a ConvOccupancyNetwork")
     return net.eval()
+
+
+DEFAULT_GRASP_SHA256: dict[int, str] = {
+    4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
+    6: "67eaa24862f7cc3658c5f10063510c128a4e27416e9dae01e6e75fdb45a48abb",
+}
+"""sha256 of ``grasp{4,6}_default.pt`` per DoF (the trained GraspModel: occupancy
+network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
+
+
+def default_grasp_stem(dof: int) -> Path:
+    """Stem of the shipped grasp model of ``dof`` (4 or 6)."""
+    if dof not in (4, 6):
+        raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+    return MODELS_DIR / f"grasp{dof}_default"
+
+
+def load_default_grasp_model(dof: int = 4) -> GraspModel:
+    """The shipped :class:`~bayesgrasp.planning.posterior.GraspModel` of ``dof``, checksum-verified, eval mode.
+
+    Raises:
+        FileNotFoundError: this build ships no model of that DoF.
+        bayesgrasp.nre.checkpoint.CheckpointError: the weights' sha256 differs
+            from :data:`DEFAULT_GRASP_SHA256` or from the JSON's record.
+    """
+    from bayesgrasp.nre.checkpoint import CheckpointError, load, read_metadata
+    from bayesgrasp.planning.posterior import GraspModel
+
+    stem = default_grasp_stem(dof)
+    pt = stem.with_name(stem.name + ".pt")
+    if not pt.is_file() or dof not in DEFAULT_GRASP_SHA256:
+        raise FileNotFoundError(f"no shipped {dof}-DoF grasp model ({pt})")
+    digest = hashlib.sha256(pt.read_bytes()).hexdigest()
+    if digest != DEFAULT_GRASP_SHA256[dof]:
+        raise CheckpointError(f"{pt} has sha256 {digest}, bayesgrasp pins {DEFAULT_GRASP_SHA256[dof]} (file corrupted or replaced)")
+    meta = read_metadata(stem)
+    if meta["sha256"] != digest:
+        raise CheckpointError(f"{stem}.json records sha256 {meta['sha256']}, the weights have {digest}")
+    model = load(stem)
+    if not isinstance(model, GraspModel):
+        raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a GraspModel")
+    return model.eval()

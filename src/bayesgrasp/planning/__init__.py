@@ -8,8 +8,18 @@
 """
 
 from bayesgrasp.planning.observation import EmptyObservationError, Observation
-from bayesgrasp.planning.planner import GraspPlan, PlannedGrasp, grasp_pose_workspace, plan, plan_posterior
-from bayesgrasp.planning.posterior import GraspModel, GraspPosterior, SuccessRateEstimate
+from bayesgrasp.planning.planner import (
+    GraspPlan,
+    PlannedGrasp,
+    grasp_pose_workspace,
+    plan,
+    plan_posterior,
+)
+from bayesgrasp.planning.posterior import (
+    GraspModel,
+    GraspPosterior,
+    SuccessRateEstimate,
+)
 
 __all__ = [
     "EmptyObservationError",

@@ -28,7 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from bayesgrasp.perception.depth import check_intrinsics, check_transform, depth_to_points, validate_depth
+from bayesgrasp.perception.depth import (
+    check_intrinsics,
+    check_transform,
+    depth_to_points,
+    validate_depth,
+)
 from bayesgrasp.perception.pointcloud import (
     CROP_HIGH,
     CROP_LOW,
@@ -41,7 +46,7 @@ from bayesgrasp.perception.pointcloud import (
 )
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
-__all__ = ["Observation", "EmptyObservationError"]
+__all__ = ["EmptyObservationError", "Observation"]
 
 
 class EmptyObservationError(ValueError):

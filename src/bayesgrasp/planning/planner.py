@@ -4,12 +4,13 @@
 
 1. build the :class:`~bayesgrasp.planning.posterior.GraspPosterior` (point
    cloud, occupancy planes and ratio embeddings computed once);
-2. draw ``n_prior`` = 1800 samples from the occupancy grasp prior and keep
-   the ``k`` = 20 with the highest log posterior;
+2. draw ``n_prior`` samples from the occupancy grasp prior (default 1000; the
+   seed: 1800) and keep the ``k`` with the highest log posterior (default 10;
+   the seed: 20);
 3. run batched Riemannian optimisation (:func:`~bayesgrasp.inference.map.find_map`,
-   100 steps by default) from those 20; every start keeps the best point it
+   50 steps by default; the seed: 100) from those; every start keeps the best point it
    has seen, its initial point included, so the plan's best value is never
-   below the best of all 1800 prior samples;
+   below the best of all the prior samples;
 4. rank the starts' results, drop near-duplicates (``min_separation``) and
    report each as a :class:`PlannedGrasp`: pose in the world frame
    (``T_world_grasp``, position + quat_xyzw; the grasp/TCP frame of the
@@ -35,14 +36,23 @@ from typing import Any
 import numpy as np
 import torch
 
-from bayesgrasp.geometry.rotations import quat_xyzw_angle, quat_xyzw_to_matrix, s1_to_top_down_quat_xyzw
+from bayesgrasp.geometry.rotations import (
+    quat_xyzw_angle,
+    quat_xyzw_to_matrix,
+    s1_to_top_down_quat_xyzw,
+)
 from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
 from bayesgrasp.inference.map import MAPResult, find_map
+from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.planning.observation import Observation
-from bayesgrasp.planning.posterior import GraspModel, GraspPosterior, SuccessRateEstimate
+from bayesgrasp.planning.posterior import (
+    GraspModel,
+    GraspPosterior,
+    SuccessRateEstimate,
+)
 from bayesgrasp.rng import SeedLike, torch_generator
 
-__all__ = ["PlannedGrasp", "GraspPlan", "plan", "plan_posterior", "grasp_pose_workspace"]
+__all__ = ["GraspPlan", "PlannedGrasp", "grasp_pose_workspace", "plan", "plan_posterior"]
 
 
 @dataclass(frozen=True)
@@ -149,19 +159,34 @@ def _distinct(points: torch.Tensor, dof: int, min_position: float, min_angle: fl
     return kept
 
 
+class _SupportOnly:
+    """The prior's support as a flat density: 0 where the prior is > 0, -inf elsewhere (MLE)."""
+
+    def __init__(self, prior: Any) -> None:
+        self.prior = prior
+
+    def log_prob(self, h: torch.Tensor) -> torch.Tensor:
+        lp = self.prior.log_prob(h)
+        return torch.where(torch.isfinite(lp), torch.zeros_like(lp), lp)
+
+    def sample(self, sample_shape: Any = (), generator: Any = None) -> torch.Tensor:
+        return self.prior.sample(sample_shape, generator=generator)
+
+
 def plan_posterior(
     posterior: GraspPosterior,
     *,
     generator: SeedLike,
-    n_prior: int = 1800,
-    k: int = 20,
-    steps: int = 100,
+    objective: str = "posterior",
+    n_prior: int = 1000,
+    k: int = 10,
+    steps: int = 50,
     method: str = "adam",
     step_sizes: float | Sequence[float] | None = None,
     normalize: bool = False,
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
-    n_success_samples: int = 2000,
+    n_success_samples: int | None = None,
     n_posterior_samples: int = 0,
     hmc_step_size: float | Sequence[float] = (0.004, 0.01),
     hmc_leapfrog: int = 20,
@@ -173,7 +198,13 @@ def plan_posterior(
     Args:
         posterior: the grasp posterior of one observation.
         generator: the only randomness (prior draws, HMC).
-        n_prior, k, steps: the seed's 1800 / 20 / 100.
+        objective: ``"posterior"`` (MAP of p(h | S = 1, obs), default) or
+            ``"ratio"`` (the seed's MLE baseline: argmax r(S = 1 | h, obs) over
+            the prior's support, prior draws only as starting points).
+        n_prior, k, steps: prior draws, optimised starts, optimiser steps.  The
+            defaults 1000 / 10 / 50 plan in about half the time of the seed's
+            Ch. 10 recipe 1800 / 20 / 100 with the same first-grasp success on
+            held-out scenes (docs/BENCHMARKS.md, section 6); pass those for the seed's.
         method, step_sizes, normalize: see :func:`~bayesgrasp.inference.map.find_map`;
             the default is Riemannian Adam with learning rates 0.008 m and
             0.005 rad (the seed's step sizes), whose steps do not scale with
@@ -181,7 +212,8 @@ def plan_posterior(
         n_alternatives: grasps reported (distinct ones, best first).
         min_separation: (metres, radians): two results closer than both are
             the same grasp.
-        n_success_samples: prior samples for p(S = 1 | obs).
+        n_success_samples: fresh prior samples for p(S = 1 | obs); None (default)
+            reuses the ``n_prior`` initial draws, which are prior samples too.
         n_posterior_samples: HMC samples in total (0: none); the chains start
             at the k optimised points, ``ceil(n / k)`` kept per chain.
         hmc_step_size, hmc_leapfrog, hmc_burn_in: sampler settings (per
@@ -190,26 +222,36 @@ def plan_posterior(
     if not isinstance(posterior, GraspPosterior):
         raise TypeError(f"posterior must be a GraspPosterior, got {type(posterior).__name__}")
     for name, value, low in (("n_prior", n_prior, 1), ("k", k, 1), ("steps", steps, 0), ("n_alternatives", n_alternatives, 1),
-                             ("n_success_samples", n_success_samples, 2), ("n_posterior_samples", n_posterior_samples, 0)):
+                             ("n_success_samples", 2 if n_success_samples is None else n_success_samples, 2),
+                             ("n_posterior_samples", n_posterior_samples, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
     if k > n_prior:
         raise ValueError(f"k ({k}) must not exceed n_prior ({n_prior})")
+    if objective not in ("posterior", "ratio"):
+        raise ValueError(f"objective must be 'posterior' or 'ratio', got {objective!r}")
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
     post = posterior.posterior
-
-    t = time.perf_counter()
-    success = posterior.estimate_success_rate(n_success_samples, generator=g)
-    timing["success_rate"] = time.perf_counter() - t
+    if objective == "ratio":
+        post = Posterior(_SupportOnly(posterior.prior), post.log_ratio, posterior.manifold, chunk_size=post.chunk_size)
 
     t = time.perf_counter()
     theta0 = post.sample_prior(n_prior, generator=g)
     with torch.no_grad():
-        prior_values = post.log_prob(theta0)
+        log_r1 = posterior.log_ratio(theta0, 1.0)
+        # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
+        prior_values = log_r1 if objective == "ratio" else log_r1 + posterior.log_prior(theta0)
     init = theta0[torch.topk(prior_values, k).indices]
     timing["init"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    # The initial draws are prior samples: reuse them (and their ratios) for p(S = 1 | obs)
+    # unless a separate sample size is asked for.
+    success = posterior.estimate_success_rate(samples=theta0, log_r1=log_r1) if n_success_samples is None \
+        else posterior.estimate_success_rate(n_success_samples, generator=g)
+    timing["success_rate"] = time.perf_counter() - t
 
     t = time.perf_counter()
     result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes, normalize=normalize) if method != "cg" \

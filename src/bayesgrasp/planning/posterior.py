@@ -48,6 +48,19 @@ identity above directly, trains a small classifier on q-data of an analytic
 E_p[r] with the exact ones (and, marked slow, shows the unweighted fit's
 constant is p_p(S) / p_q(S)).
 
+The same argument for the theta = h formulation (the shipped models)
+-------------------------------------------------------------------
+:func:`bayesgrasp.planning.training.positive_loss` contrasts successful grasps
+of a scene (h ~ q(h | S = 1, obs) = q(h) p(S = 1 | h, obs) / q(S = 1 | obs))
+with any grasp of it (h ~ q(h | obs)), each weighted by w = p / q and
+normalised.  Weighted, the two sides are p(h | S = 1, obs) and p(h | obs)
+(the normalisers q(S = 1 | obs) and the weights' own mean cancel in the
+self-normalisation), so the optimal logit is log p(h | S = 1, obs) - log
+p(h | obs) = log r(S = 1 | h, obs) for the stated prior p, and
+r p = p(h | S = 1, obs) again.  Unweighted, it is log r for the proposal's
+conditional instead: p(S = 1 | h) / q(S = 1 | obs) — again only a constant
+away in h, so MAP and HMC are unaffected, but then E_p[r] != 1.
+
 Estimating p(S = 1 | h, obs)
 ----------------------------
 The ratio alone does not fix the success probability: p(S = 1 | h, obs) =
@@ -87,7 +100,11 @@ from bayesgrasp.distributions.occupancy_prior import (
 )
 from bayesgrasp.geometry.manifolds import Manifold
 from bayesgrasp.inference.posterior import Posterior
-from bayesgrasp.nre.checkpoint import module_from_config, module_to_config, register_checkpointable
+from bayesgrasp.nre.checkpoint import (
+    module_from_config,
+    module_to_config,
+    register_checkpointable,
+)
 from bayesgrasp.nre.grasp_estimators import planes_to_tensor
 from bayesgrasp.nre.losses import LabelledNRELoss
 from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, N_POINTS
@@ -340,13 +357,30 @@ class GraspPosterior:
         return self.log_ratio_fn(h, success)
 
     # ------------------------------------------------------- success estimate
-    def estimate_success_rate(self, n: int = 2000, *, generator: SeedLike) -> SuccessRateEstimate:
-        """p(S = 1 | obs) from ``n`` prior samples (module docstring)."""
-        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
-            raise ValueError(f"n must be an int >= 2, got {n!r}")
-        h = self.posterior.sample_prior(n, generator=torch_generator(generator))
+    def estimate_success_rate(self, n: int = 2000, *, generator: SeedLike | None = None,
+                              samples: torch.Tensor | None = None,
+                              log_r1: torch.Tensor | None = None) -> SuccessRateEstimate:
+        """p(S = 1 | obs) from ``n`` fresh prior samples, or from given prior ``samples`` (module docstring).
+
+        Args:
+            n: fresh prior draws (ignored when ``samples`` is given).
+            generator: randomness of the fresh draws.
+            samples: (m, D) draws from the prior to reuse (e.g. the planner's initial ones).
+            log_r1: (m,) their log r(S = 1 | h, obs), if already computed.
+        """
+        if samples is None:
+            if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+                raise ValueError(f"n must be an int >= 2, got {n!r}")
+            if generator is None:
+                raise TypeError("estimate_success_rate needs generator (or samples)")
+            h = self.posterior.sample_prior(n, generator=torch_generator(generator))
+        else:
+            h = samples
+            n = int(h.shape[0])
+            if n < 2:
+                raise ValueError(f"samples must hold at least 2 prior draws, got {n}")
         with torch.no_grad():
-            r1 = torch.exp(self.log_ratio(h, 1.0).to(torch.float64))
+            r1 = torch.exp((self.log_ratio(h, 1.0) if log_r1 is None else log_r1).to(torch.float64))
             if not self.labelled:
                 p = float(self.success_rate)  # type: ignore[arg-type]
                 return SuccessRateEstimate(p, float((r1 * p).clamp(max=1.0).mean()), float("nan"), n)

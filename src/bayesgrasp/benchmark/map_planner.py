@@ -1,0 +1,163 @@
+"""MAP planners of the clutter benchmark: plan with a trained grasp model, execute the MAP grasp.
+
+:class:`MAPPlanner` wraps :func:`bayesgrasp.planning.plan` in the benchmark's
+planner protocol (``planner(observation) -> PlannerOutput``):
+
+- the benchmark :class:`~bayesgrasp.benchmark.planner.Observation` (``depths``,
+  ``K``, ``T_world_cameras``; world = workspace frame) becomes a planning
+  :class:`~bayesgrasp.planning.observation.Observation` (views without a single
+  valid pixel are dropped: they carry nothing);
+- ``objective="posterior"`` (default) is the seed's MAP of p(h | S = 1, o = 1, P);
+  ``objective="ratio"`` is its MLE baseline, argmax r(S = 1 | h, obs) over the
+  prior's support;
+- the plan's ranked, distinct grasps become benchmark :class:`Grasp` objects
+  in the world frame with the gripper opening of the model as width.
+
+Scores: a benchmark score lies in [0, 1], a log posterior does not. Each
+grasp's score is ``exp(log_posterior - max log_posterior)``: the posterior
+density relative to the MAP's (1 for the best grasp), which ranks exactly as the
+log posterior does (for ``"ratio"``: the ratio relative to the best one). The
+raw values, p(S = 1 | h, obs) estimates and the stage timings of the last call
+are in :attr:`MAPPlanner.last_plan`.
+
+Randomness: one ``torch.Generator`` seeded at construction feeds every plan
+(the point-cloud resampling seed, the prior draws); :meth:`reseed` restarts
+it. The benchmark builds one planner per round from the round's seed
+(``run_benchmark(make_planner, ...)``) around one model loaded once.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
+from bayesgrasp.planning.observation import EmptyObservationError
+from bayesgrasp.planning.observation import Observation as PlanningObservation
+from bayesgrasp.planning.planner import GraspPlan, plan, plan_posterior
+from bayesgrasp.planning.posterior import GraspModel
+from bayesgrasp.rng import torch_generator
+
+__all__ = ["MAPPlanner", "planning_observation"]
+
+#: Keyword options of :func:`~bayesgrasp.planning.planner.plan` a planner may set (``generator``
+#: belongs to the planner, ``objective`` is its own argument, ``extra_timing`` is ``plan``'s).
+_PLAN_OPTIONS = (frozenset(inspect.signature(plan_posterior).parameters) | {"prior_sampler"}) - {
+    "posterior", "generator", "objective", "extra_timing"}
+
+
+def planning_observation(observation: Observation) -> PlanningObservation:
+    """The planning :class:`~bayesgrasp.planning.observation.Observation` of a benchmark observation.
+
+    Args:
+        observation: depths ``(V, H, W)`` (NaN or 0 = missing), K ``(3, 3)``,
+            T_world_cameras ``(V, 4, 4)``; the benchmark's world is the workspace frame.
+
+    Raises:
+        EmptyObservationError: no view has a valid depth pixel.
+    """
+    if not isinstance(observation, Observation):
+        raise TypeError(f"observation must be a benchmark Observation, got {type(observation).__name__}")
+    d = observation.depths
+    seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
+    if not seen.any():
+        raise EmptyObservationError("every depth view is empty: nothing to plan on")
+    return PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen])
+
+
+class MAPPlanner:
+    """Benchmark planner: MAP (or MLE) grasps of a :class:`~bayesgrasp.planning.posterior.GraspModel`.
+
+    Args:
+        model: the trained grasp model (occupancy network + ratio ensemble);
+            load it once and share it between the per-round planners.
+        seed: int >= 0; seeds the planner's ``torch.Generator``.
+        objective: ``"posterior"`` (MAP) or ``"ratio"`` (MLE baseline).
+        name: name in the logs (default ``map{dof}`` / ``mle{dof}``).
+        **plan_options: passed to :func:`~bayesgrasp.planning.planner.plan`
+            (``prior_sampler``, ``n_prior``, ``k``, ``steps``, ``method``, ``n_alternatives``,
+            ``n_success_samples``, ``n_posterior_samples``, ...); default the seed's
+            1800 / 20 / 100.
+
+    Calling it on an observation with nothing above the table, or one whose
+    occupancy is (almost) zero everywhere so that the prior cannot be sampled,
+    returns no grasp (the round ends with ``no_grasp``).
+    """
+
+    def __init__(
+        self,
+        model: GraspModel,
+        *,
+        seed: int,
+        objective: str = "posterior",
+        name: str | None = None,
+        **plan_options: Any,
+    ) -> None:
+        if not isinstance(model, GraspModel):
+            raise TypeError(f"model must be a GraspModel, got {type(model).__name__}")
+        if objective not in ("posterior", "ratio"):
+            raise ValueError(f"objective must be 'posterior' or 'ratio', got {objective!r}")
+        unknown = sorted(set(plan_options) - _PLAN_OPTIONS)
+        if unknown:
+            raise TypeError(f"unknown plan option(s) {unknown}; known: {sorted(_PLAN_OPTIONS)}")
+        if name is not None and (not isinstance(name, str) or not name):
+            raise TypeError(f"name must be a non-empty str or None, got {name!r}")
+        self.model = model
+        self.dof = int(model.dof)
+        self.objective = objective
+        self.plan_options = dict(plan_options)
+        self.name = name if name is not None else f"{'map' if objective == 'posterior' else 'mle'}{self.dof}"
+        self.seed = self._check_seed(seed)
+        self.generator = torch_generator(self.seed)
+        self.last_plan: GraspPlan | None = None
+
+    @staticmethod
+    def _check_seed(seed: object) -> int:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise TypeError(f"seed must be an int >= 0 (seed 0 is a seed), got {seed!r}")
+        return int(seed)
+
+    def reseed(self, seed: int) -> None:
+        """Restart the planner's generator from ``seed`` (e.g. a round's seed)."""
+        self.seed = self._check_seed(seed)
+        self.generator = torch_generator(self.seed)
+
+    def plan(self, observation: Observation) -> GraspPlan:
+        """The full :class:`~bayesgrasp.planning.planner.GraspPlan` of ``observation`` (advances the generator).
+
+        Raises:
+            EmptyObservationError: nothing observed above the table.
+        """
+        obs = planning_observation(observation)
+        return plan(obs, self.model, generator=self.generator, objective=self.objective, **self.plan_options)
+
+    def __call__(self, observation: Observation) -> PlannerOutput:
+        """Ranked grasps (world frame) for ``observation``; see the module docstring for the scores."""
+        if not isinstance(observation, Observation):
+            raise TypeError(f"observation must be a benchmark Observation, got {type(observation).__name__}")
+        t0 = time.perf_counter()
+        self.last_plan = None
+        try:
+            result = self.plan(observation)
+        except EmptyObservationError:
+            return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
+        except RuntimeError as err:
+            # The prior's rejection sampler gave up: the network sees (almost) no matter to grasp.
+            if "rejection sampling" not in str(err):
+                raise
+            return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
+        self.last_plan = result
+        kept = [g for g in result.grasps if math.isfinite(g.log_posterior)]
+        if not kept:
+            return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
+        best = max(g.log_posterior for g in kept)
+        grasps = tuple(
+            Grasp(g.position, g.quat_xyzw, g.width, min(1.0, math.exp(g.log_posterior - best)), self.name)
+            for g in kept
+        )
+        return PlannerOutput(grasps, np.array([g.score for g in grasps]), time.perf_counter() - t0)
+

@@ -1,0 +1,400 @@
+"""``bayesgrasp demo``: plan and execute one grasp in a simulated clutter scene, with pictures.
+
+One pass of the method end to end: build a seeded scene the way the clutter
+benchmark does (the first round of benchmark seed ``--seed``: same scene
+seed, same object set, 5 objects in eval mode), render GIGA's single side
+view with the benchmark camera (optionally with dex depth noise), plan with
+a :class:`~bayesgrasp.planning.posterior.GraspModel`
+(:func:`bayesgrasp.planning.plan`: MAP of p(h | S = 1, obs) plus posterior
+samples by geodesic HMC), execute the best grasp with the lift test in the
+same world, and write into ``--out``:
+
+- ``scene.png``: the observed depth and the RGB image with the planned
+  grasps (coloured by estimated success probability, the best numbered #1)
+  and the positions of the posterior samples;
+- ``posterior.png``: the posterior samples' marginals: a corner plot of the
+  position x and the orientation (6-DoF: the approach axis on a Mollweide
+  map; 4-DoF: the planar angle);
+- ``result.json``: outcome, failure reason, planning time per stage,
+  p(S = 1 | h, obs), the grasp pose, seeds and the model's sha256;
+- ``scene.json``: the scene record (``bayesgrasp.sim.scenes.SceneRecord``).
+
+:func:`run_demo` is the whole job as a function (the CLI adds argument
+parsing and printing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEMO_PLAN_OPTIONS", "SCENES", "demo_noise_seed", "load_model", "register", "run", "run_demo"]
+
+SCENES: tuple[str, ...] = ("packed", "pile", "single")
+#: The demo's defaults for :func:`bayesgrasp.planning.plan` (overridden by ``plan_options``): HMC chains
+#: start at the optimised points, already in the posterior's bulk, so a short burn-in keeps the demo fast.
+DEMO_PLAN_OPTIONS: dict[str, Any] = {"hmc_burn_in": 10}
+#: Stream of the depth noise under the scene seed: the benchmark's (stream 1, attempt 0).
+_STREAM_NOISE = 1
+
+
+def demo_noise_seed(scene_seed: int) -> int:
+    """Seed of the dex noise on the demo's view: the clutter benchmark's first observation of that scene."""
+    import numpy as np
+
+    state = np.random.SeedSequence([int(scene_seed), _STREAM_NOISE, 0]).generate_state(1, dtype=np.uint64)[0]
+    return int(state) & ((1 << 63) - 1)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_model(stem: str | Path | None, dof: int) -> tuple[Any, dict[str, Any]]:
+    """The grasp model to plan with and its provenance ``{"path", "sha256"}``.
+
+    Args:
+        stem: a checkpoint stem written by :func:`bayesgrasp.nre.checkpoint.save`
+            (``STEM.pt`` + ``STEM.json``; a trailing ``.pt``/``.json`` is
+            accepted), or None for the shipped default of ``dof``.
+        dof: 4 or 6; the model's DoF must match.
+
+    Raises:
+        FileNotFoundError: the checkpoint files are missing, or (``stem`` None)
+            this version ships no trained model of that DoF.
+        TypeError: the checkpoint is not a GraspModel.
+        ValueError: the checkpoint is corrupted (``CheckpointError``) or has another DoF.
+    """
+    from bayesgrasp.nre.checkpoint import load
+    from bayesgrasp.planning.posterior import GraspModel
+
+    if dof not in (4, 6):
+        raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+    if stem is None:
+        from bayesgrasp.models import (
+            DEFAULT_GRASP_SHA256,
+            default_grasp_stem,
+            load_default_grasp_model,
+        )
+
+        try:
+            model = load_default_grasp_model(dof)
+        except FileNotFoundError as err:
+            raise FileNotFoundError(
+                f"this version of bayesgrasp ships no trained {dof}-DoF grasp model yet ({err}); "
+                "pass a checkpoint with --model STEM (STEM.pt + STEM.json, written by "
+                "bayesgrasp.nre.checkpoint.save)"
+            ) from None
+        return model, {"path": str(default_grasp_stem(dof)), "sha256": DEFAULT_GRASP_SHA256.get(dof)}
+    stem = Path(stem)
+    if stem.suffix in (".pt", ".json"):
+        stem = stem.with_suffix("")
+    pt, js = stem.with_name(stem.name + ".pt"), stem.with_name(stem.name + ".json")
+    missing = [str(p) for p in (pt, js) if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"--model {stem}: checkpoint file(s) not found: {', '.join(missing)}")
+    model = load(stem)  # verifies the recorded sha256 of the weights
+    if not isinstance(model, GraspModel):
+        raise TypeError(f"--model {stem} holds a {type(model).__name__}, not a GraspModel")
+    if int(model.dof) != dof:
+        raise ValueError(f"--model {stem} is a {model.dof}-DoF model but --dof is {dof}; pass --dof {model.dof}")
+    return model.eval(), {"path": str(stem), "sha256": _sha256(pt)}
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(float(v)) else None
+
+
+def _zoom_to_workspace(fig: Any, depth: Any, K: Any, T_world_camera: Any, T_world_workspace: Any,
+                       margin_px: float = 20.0) -> None:
+    """Crop the image axes of a scene figure to the projected workspace cube, depth colours to its range.
+
+    The benchmark camera sees the whole table and floor; the objects fill a
+    small part of the 640 x 480 view.
+    """
+    import numpy as np
+
+    from bayesgrasp.viz.scene import project_points
+
+    corners = np.array([[x, y, z] for x in (0.0, 0.3) for y in (0.0, 0.3) for z in (0.05, 0.3)])
+    corners = corners @ np.asarray(T_world_workspace)[:3, :3].T + np.asarray(T_world_workspace)[:3, 3]
+    uv, z = project_points(corners, K, T_world_camera)
+    h, w = depth.shape
+    if not (np.isfinite(uv).all() and (z > 0).all()):
+        return
+    u0, v0 = np.clip(uv.min(axis=0) - margin_px, -0.5, [w - 0.5, h - 0.5])
+    u1, v1 = np.clip(uv.max(axis=0) + margin_px, -0.5, [w - 0.5, h - 0.5])
+    if u1 - u0 < 10 or v1 - v0 < 10:
+        return
+    crop = depth[int(max(v0, 0)):int(v1) + 1, int(max(u0, 0)):int(u1) + 1]
+    finite = crop[np.isfinite(crop) & (crop > 0)]
+    for ax in fig.axes:
+        if not ax.images:
+            continue  # colour bars
+        ax.set_xlim(u0, u1)
+        ax.set_ylim(v1, v0)
+        im = ax.images[0]
+        if im.get_array().ndim == 2 and finite.size:
+            lo, hi = np.percentile(finite, [1, 99])
+            im.set_clim(lo, hi if hi > lo else lo + 1e-3)
+
+
+def run_demo(
+    *,
+    scene: str = "packed",
+    seed: int = 0,
+    dof: int = 4,
+    model: Any | None = None,
+    out: str | Path = "demo_out",
+    n_samples: int = 200,
+    noise: str = "dex",
+    objects: str = "random_urdfs_test",
+    plan_seed: int = 0,
+    plan_options: Mapping[str, Any] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Build a scene, render one view, plan, execute the best grasp and save the figures.
+
+    Args:
+        scene: ``"packed"``, ``"pile"`` or ``"single"``.
+        seed: benchmark seed; the scene is round 0 of its evaluation list
+            (:func:`bayesgrasp.benchmark.rounds.scene_seed` ``(seed, 0)``).
+        dof: 4 (top-down, R^3 x S^1) or 6 (R^3 x S^3).
+        model: a loaded GraspModel, a checkpoint stem (str / Path), or None
+            for the shipped default (:func:`load_model`).
+        out: output folder (created).
+        n_samples: posterior samples by HMC (0: none, and no ``posterior.png``).
+        noise: ``"none"`` or ``"dex"`` (GIGA's depth noise) on the view.
+        objects: object set name or folder (``bayesgrasp.sim.get_object_set``).
+        plan_seed: seed of the planner (prior draws, HMC, point-cloud resampling).
+        plan_options: keyword arguments of :func:`bayesgrasp.planning.plan`
+            (e.g. ``n_prior``, ``k``, ``steps``, ``hmc_burn_in``) over
+            :data:`DEMO_PLAN_OPTIONS`.
+        progress: called with a short message as each stage starts.
+
+    Returns:
+        The dict written to ``out/result.json`` (JSON types only): ``success``,
+        ``outcome``, ``reason``, ``timing`` (planning stages, s), ``p_success``,
+        ``pose`` (world frame: ``position``, ``quat_xyzw``, ``T_world_grasp``),
+        seeds, model provenance and ``files`` (paths written).
+
+    Raises:
+        ValueError / TypeError: bad arguments, an empty observation, a model of another DoF.
+        FileNotFoundError: the model checkpoint is missing.
+    """
+    import numpy as np
+    import torch
+
+    from bayesgrasp import __version__
+    from bayesgrasp.benchmark.rounds import scene_seed
+    from bayesgrasp.planning import plan
+    from bayesgrasp.planning.observation import Observation
+    from bayesgrasp.planning.posterior import GraspModel
+    from bayesgrasp.sim import World, generate_scene, get_object_set
+    from bayesgrasp.sim.camera import CameraIntrinsics, render, side_view
+    from bayesgrasp.sim.gripper import Gripper, PandaHand
+    from bayesgrasp.sim.lift import lift_test
+    from bayesgrasp.sim.noise import dex
+
+    say = progress if progress is not None else (lambda msg: None)
+    if scene not in SCENES:
+        raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
+    if noise not in ("none", "dex"):
+        raise ValueError(f"noise must be 'none' or 'dex', got {noise!r}")
+    for name, v in (("seed", seed), ("plan_seed", plan_seed), ("n_samples", n_samples)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{name} must be an int >= 0, got {v!r}")
+    options = {**DEMO_PLAN_OPTIONS, **dict(plan_options or {})}
+    for key in ("generator", "n_posterior_samples"):
+        if key in options:
+            raise ValueError(f"plan_options must not set {key!r} (use plan_seed / n_samples)")
+    if isinstance(model, GraspModel):
+        if int(model.dof) != dof:
+            raise ValueError(f"model is a {model.dof}-DoF model but dof is {dof}")
+        net, provenance = model.eval(), {"path": None, "sha256": None}
+    else:
+        net, provenance = load_model(model, dof)
+    object_set = get_object_set(objects)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    sseed = scene_seed(seed, 0)
+    say(f"scene: {scene}, benchmark seed {seed} (scene seed {sseed}), objects {object_set.name}")
+    with World() as world:
+        record = generate_scene(scene, sseed, object_set, mode="eval", world=world)
+        names = {body: o.name for body, o in zip(world.bodies, record.objects)}  # record order
+        say(f"render: GIGA side view, 640x480, noise {noise}")
+        intr = CameraIntrinsics.benchmark()
+        T_world_camera = side_view()
+        frame = render(world, intr, T_world_camera)
+        depth = dex(frame.depth, demo_noise_seed(sseed)) if noise == "dex" else frame.depth
+        obs = Observation.from_depth(depth, intr.K, T_world_camera,
+                                     metadata={"scene_seed": sseed, "renderer": frame.renderer})
+
+        say(f"plan: {dof}-DoF, plan seed {plan_seed}, {n_samples} posterior samples")
+        result_plan = plan(obs, net, generator=plan_seed, n_posterior_samples=n_samples, **options)
+        best = result_plan.best
+
+        say("execute: lift test of the best grasp (Panda hand)")
+        t = time.perf_counter()
+        gripper = Gripper(world, PandaHand())
+        lift = lift_test(world, gripper, best.T_world_grasp, finger_force=record.finger_torque,
+                         abort_on_contact=False, restore=False)
+        execute_s = time.perf_counter() - t
+        # As in the benchmark: success means the object is still held by the lifted hand.
+        success = bool(lift.label) and lift.object_id in world.bodies
+        reason = lift.reason if success or lift.reason != "success" else "object_not_held"
+        touched = names.get(lift.object_id) if lift.object_id is not None else None
+
+    say("figures: scene.png, posterior.png")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from bayesgrasp.viz.frames import save_figure
+    from bayesgrasp.viz.posterior import posterior_figure
+    from bayesgrasp.viz.scene import scene_figure
+
+    T_grasps = np.stack([g.T_world_grasp for g in result_plan.grasps])
+    p = np.array([g.success_probability for g in result_plan.grasps])
+    scores = p if np.isfinite(p).all() else None
+    samples = None if result_plan.samples is None else result_plan.samples.detach().to(torch.float64).numpy()
+    sample_world = None
+    if samples is not None:
+        # Samples live in the workspace frame; the image is in the world frame.
+        T_ww = obs.T_world_workspace
+        sample_world = samples[:, :3] @ T_ww[:3, :3].T + T_ww[:3, 3]
+    files = {"scene": out_dir / "scene.png", "result": out_dir / "result.json", "record": out_dir / "scene.json"}
+    outcome = "success" if success else f"failure ({reason})"
+    fig = scene_figure(obs.depth[0], frame.rgb, K=intr.K, T_world_camera=T_world_camera,
+                       grasps=T_grasps, scores=scores, sample_positions=sample_world,
+                       title=f"{scene} seed {seed}, {dof}-DoF plan: {outcome}")
+    _zoom_to_workspace(fig, obs.depth[0], intr.K, T_world_camera, obs.T_world_workspace)
+    save_figure(fig, files["scene"])
+    if samples is not None:
+        files["posterior"] = out_dir / "posterior.png"
+        posterior_figure(samples, "r3s1" if dof == 4 else "r3s3",
+                         title=f"Grasp posterior ({len(samples)} HMC samples)", path=files["posterior"])
+    record.save(files["record"])
+
+    result: dict[str, Any] = {
+        "scene": scene,
+        "seed": seed,
+        "scene_seed": sseed,
+        "objects": object_set.name,
+        "n_objects": len(record.objects),
+        "noise": noise,
+        "noise_seed": demo_noise_seed(sseed) if noise == "dex" else None,
+        "dof": dof,
+        "plan_seed": plan_seed,
+        "plan_options": {k: v for k, v in options.items() if isinstance(v, (int, float, str, bool))},
+        "n_posterior_samples": 0 if samples is None else len(samples),
+        "success": success,
+        "outcome": "success" if success else "failure",
+        "reason": reason,
+        "object": touched,
+        "timing": {k: float(v) for k, v in result_plan.timing.items()},
+        "execute_s": execute_s,
+        "p_success": _finite_or_none(best.success_probability),
+        "p_success_scene": _finite_or_none(result_plan.success_rate.success_rate),
+        "log_posterior": _finite_or_none(best.log_posterior),
+        "log_ratio": _finite_or_none(best.log_ratio),
+        "width": float(best.width),
+        "pose": {
+            "frame": "world",
+            "position": [float(v) for v in best.position],
+            "quat_xyzw": [float(v) for v in best.quat_xyzw],
+            "T_world_grasp": [[float(v) for v in row] for row in best.T_world_grasp],
+        },
+        "h": [float(v) for v in best.h.detach().to(torch.float64)],
+        "model": provenance,
+        "renderer": frame.renderer,
+        "bayesgrasp_version": __version__,
+        "files": {k: str(v) for k, v in files.items()},
+    }
+    files["result"].write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="plan and execute one grasp in a simulated scene; save pictures of the plan and posterior",
+        description="Build a seeded clutter scene (the benchmark's), render GIGA's side view, plan a grasp by "
+        "Bayesian inference with a trained grasp model, execute it in PyBullet and report the outcome and "
+        "planning time; writes OUT/scene.png, OUT/posterior.png and OUT/result.json. "
+        "Example: bayesgrasp demo --scene packed --seed 0 --dof 4 --out demo_out",
+    )
+    p.add_argument("--scene", choices=SCENES, default="packed", help="scene kind (default packed)")
+    p.add_argument("--seed", type=int, default=0, help="benchmark seed: the scene is its round 0 (default 0)")
+    p.add_argument("--dof", type=int, choices=(4, 6), default=4,
+                   help="4 (top-down grasps, default) or 6 (any orientation)")
+    p.add_argument("--model", default=None,
+                   help="GraspModel checkpoint stem (STEM.pt + STEM.json); default: the shipped model of --dof")
+    p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default demo_out)")
+    p.add_argument("--samples", type=int, default=200, help="posterior samples by HMC (default 200; 0 = none)")
+    p.add_argument("--noise", choices=("none", "dex"), default="dex", help="depth noise (default dex)")
+    p.add_argument("--objects", default="random_urdfs_test",
+                   help="object set or folder (default random_urdfs_test, the held-out set)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--plan-seed", type=int, default=0, help="planner seed (default 0)")
+    # Advanced / testing: extra keyword arguments of bayesgrasp.planning.plan as a JSON object.
+    p.add_argument("--plan-options", default=None, help=argparse.SUPPRESS)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    if args.samples < 0:
+        raise ValueError(f"--samples must be >= 0, got {args.samples}")
+    if args.seed < 0 or args.plan_seed < 0:
+        raise ValueError("--seed and --plan-seed must be >= 0")
+    options: dict[str, Any] = {}
+    if args.plan_options:
+        try:
+            options = json.loads(args.plan_options)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}: {err}") from None
+        if not isinstance(options, dict):
+            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}")
+    torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    r = run_demo(scene=args.scene, seed=args.seed, dof=args.dof, model=args.model, out=args.out,
+                 n_samples=args.samples, noise=args.noise, objects=args.objects, plan_seed=args.plan_seed,
+                 plan_options=options, progress=progress)
+    timing = r["timing"]
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in timing.items() if k != "total")
+    pos, q = r["pose"]["position"], r["pose"]["quat_xyzw"]
+    p = "n/a" if r["p_success"] is None else f"{r['p_success']:.3f}"
+    print(f"{r['scene']} scene, seed {r['seed']}: {r['n_objects']} objects; {r['dof']}-DoF model "
+          f"{r['model']['path']}")
+    print(f"outcome: {'SUCCESS' if r['success'] else 'FAILURE'} ({r['reason']}"
+          f"{', object ' + r['object'] if r['object'] else ''})")
+    print(f"planning time: {timing['total']:.2f} s ({stages}); execution {r['execute_s']:.2f} s")
+    print(f"estimated p(S=1 | h, obs) = {p}")
+    print(f"grasp (world frame): position ({pos[0]:.4f}, {pos[1]:.4f}, {pos[2]:.4f}) m, "
+          f"quat_xyzw ({q[0]:.4f}, {q[1]:.4f}, {q[2]:.4f}, {q[3]:.4f})")
+    for key in ("scene", "posterior", "result", "record"):
+        if key in r["files"]:
+            print(f"wrote {r['files'][key]}")
+    if "posterior" not in r["files"]:
+        print("no posterior.png (--samples 0)")
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0

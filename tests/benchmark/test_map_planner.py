@@ -1,0 +1,150 @@
+"""MAP planners in the benchmark protocol: world-frame ranked grasps, seeding, empty scenes, a whole round."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayesgrasp.benchmark.map_planner import MAPPlanner, planning_observation
+from bayesgrasp.benchmark.planner import Observation, PlannerOutput
+
+OFFSET = 0.05  # Panda fingertip centre along the grasp frame's +z
+TINY = {"n_prior": 100, "k": 4, "steps": 5, "n_success_samples": 200}
+
+
+def _distance_to_box(points: np.ndarray, centre, size, yaw: float) -> np.ndarray:
+    """Euclidean distance (0 inside) of points (N, 3) to a yawed box."""
+    d = points - np.asarray(centre)
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.c_[d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c, d[:, 2]]
+    return np.linalg.norm(np.maximum(np.abs(local) - np.asarray(size) / 2, 0.0), axis=1)
+
+
+@pytest.fixture(scope="module")
+def occupancy():
+    from bayesgrasp.models import load_default_occupancy
+
+    return load_default_occupancy()
+
+
+def _model(occupancy, dof: int):
+    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+    from bayesgrasp.planning.posterior import GraspModel
+
+    # Untrained ratio (random weights): the planner's plumbing, not its grasp quality, is under test.
+    return GraspModel(occupancy, grasp_ratio_ensemble(dof, 2, hidden=(32,)), dof).eval()
+
+
+@pytest.fixture(scope="module")
+def model6(occupancy):
+    return _model(occupancy, 6)
+
+
+@pytest.fixture(scope="module")
+def model4(occupancy):
+    return _model(occupancy, 4)
+
+
+def _positions(out: PlannerOutput) -> np.ndarray:
+    return np.stack([g.position for g in out.grasps])
+
+
+def test_map6_ranked_world_frame_grasps_on_the_object(model6, thin_box, thin_box_observation):
+    planner = MAPPlanner(model6, seed=0, **TINY)
+    assert planner.name == "map6"
+    out = planner(thin_box_observation)
+    assert isinstance(out, PlannerOutput) and 1 <= len(out) <= 4 and out.planning_time_s > 0
+    # Scores: posterior density relative to the MAP's, so the ranking is the log posterior's.
+    plan = planner.last_plan
+    lp = np.array([g.log_posterior for g in plan.grasps])
+    assert out.scores[0] == 1.0 and np.all(np.diff(out.scores) <= 0) and (out.scores > 0).all()
+    assert np.allclose(np.log(out.scores), lp - lp.max())
+    for g, pg in zip(out.grasps, plan.grasps):
+        assert g.planner == "map6" and g.width == pytest.approx(model6.max_opening)
+        assert np.allclose(g.T_world_grasp, pg.T_world_grasp, atol=1e-9)
+    # Fingertip centres inside the prior's box and on (near) the observed box; palm centres in the workspace.
+    tips = np.stack([g.position + OFFSET * g.approach for g in out.grasps])
+    lo, hi = np.asarray(model6.prior_low), np.asarray(model6.prior_high)
+    assert (tips >= lo - 1e-6).all() and (tips <= hi + 1e-6).all()
+    assert (_distance_to_box(tips, thin_box.center, thin_box.extent, thin_box.yaw) < 0.03).all()
+    x = _positions(out)
+    assert (x >= -0.05).all() and (x <= 0.35).all()
+    assert 0.0 <= plan.grasps[0].success_probability <= 1.0
+
+
+def test_map4_grasps_are_top_down(model4, thin_box_observation):
+    out = MAPPlanner(model4, seed=3, **TINY)(thin_box_observation)
+    assert len(out) >= 1
+    approach = np.stack([g.approach for g in out.grasps])
+    assert np.allclose(approach, [0, 0, -1], atol=1e-6)
+
+
+def test_seeding_same_seed_same_grasps_other_seed_other_grasps(model6, thin_box_observation):
+    a = MAPPlanner(model6, seed=0, **TINY)
+    first = _positions(a(thin_box_observation))
+    assert not np.array_equal(first, _positions(a(thin_box_observation)))  # the generator advances
+    a.reseed(0)
+    assert np.array_equal(first, _positions(a(thin_box_observation)))
+    assert np.array_equal(first, _positions(MAPPlanner(model6, seed=0, **TINY)(thin_box_observation)))
+    other = _positions(MAPPlanner(model6, seed=1, **TINY)(thin_box_observation))
+    assert other.shape != first.shape or not np.allclose(first, other)
+
+
+def test_mle_objective_ranks_by_ratio(model6, thin_box_observation):
+    planner = MAPPlanner(model6, seed=0, objective="ratio", **TINY)
+    assert planner.name == "mle6"
+    out = planner(thin_box_observation)
+    lr = np.array([g.log_ratio for g in planner.last_plan.grasps])
+    # Under the MLE objective the optimised value is the log ratio (flat prior on its support).
+    assert np.allclose(np.log(out.scores), lr - lr.max(), atol=1e-5)
+
+
+def test_empty_observation_gives_no_grasp(model6):
+    K = np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]])
+    obs = Observation(np.full((1, 48, 64), np.nan, np.float32), K, np.eye(4)[None])
+    planner = MAPPlanner(model6, seed=0, **TINY)
+    out = planner(obs)
+    assert len(out) == 0 and out.best is None and planner.last_plan is None
+
+
+def test_planning_observation_drops_empty_views(thin_box_observation):
+    obs = Observation(np.concatenate([thin_box_observation.depths, np.full_like(thin_box_observation.depths[:1], np.nan)]),
+                      thin_box_observation.K,
+                      np.concatenate([thin_box_observation.T_world_cameras, np.eye(4)[None]]))
+    p = planning_observation(obs)
+    assert p.n_views == thin_box_observation.n_views
+    assert np.allclose(p.T_world_camera, thin_box_observation.T_world_cameras)
+
+
+def test_bad_arguments(model6, thin_box_observation):
+    with pytest.raises(TypeError, match="model"):
+        MAPPlanner(object(), seed=0)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="seed"):
+        MAPPlanner(model6, seed=None)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="seed"):
+        MAPPlanner(model6, seed=-1)
+    with pytest.raises(ValueError, match="objective"):
+        MAPPlanner(model6, seed=0, objective="mle")
+    with pytest.raises(TypeError, match="n_prio"):
+        MAPPlanner(model6, seed=0, n_prio=10)
+    with pytest.raises(ValueError, match="k"):
+        MAPPlanner(model6, seed=0, n_prior=3, k=4)(thin_box_observation)
+    with pytest.raises(TypeError, match="observation"):
+        MAPPlanner(model6, seed=0)(np.zeros((4, 4)))  # type: ignore[arg-type]
+
+
+def test_a_whole_benchmark_round_runs(model6, tmp_path):
+    pytest.importorskip("pybullet")
+    from bayesgrasp.benchmark.metrics import read_grasp_log, read_round_log
+    from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark
+
+    config = RoundConfig(scene="packed", n_objects=3, image_scale=0.5)
+    summaries = run_benchmark(lambda seed: MAPPlanner(model6, seed=seed, **TINY), config, [0], 1, tmp_path)
+    rounds = read_round_log(tmp_path / "rounds.csv")
+    assert [(r.planner, r.seed, r.round_id) for r in rounds] == [("map6", 0, 0)]
+    assert rounds[0].n_objects >= 1 and rounds[0].n_attempts >= 1 and rounds[0].end_reason != "no_grasp"
+    grasps = read_grasp_log(tmp_path / "grasps.csv")
+    assert len(grasps) == rounds[0].n_attempts
+    assert all(g.score == 1.0 and g.width == pytest.approx(model6.max_opening) for g in grasps)  # the MAP ran
+    assert all(0.0 <= v <= 0.3 for g in grasps for v in (g.x, g.y))
+    assert "map6" in summaries
