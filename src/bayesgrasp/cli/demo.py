@@ -26,7 +26,6 @@ parsing and printing).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import sys
@@ -54,11 +53,9 @@ def demo_noise_seed(scene_seed: int) -> int:
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    from bayesgrasp.nre.checkpoint import _sha256 as file_sha256
+
+    return file_sha256(path)
 
 
 def load_model(stem: str | Path | None, dof: int) -> tuple[Any, dict[str, Any]]:

@@ -560,6 +560,25 @@ class TopDownSurfaceProposal(Proposal):
         return torch.cat(out)
 
 
+def _to_prior_form(h: torch.Tensor, dof: int) -> torch.Tensor:
+    """Proposal h (n, 4) position + angle -> the priors' (n, 5) position + (cos, sin); 6-DoF unchanged."""
+    if dof == 6:
+        return h
+    a = h[:, 3]
+    return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
+
+
+def _batch_from_prior_form(hp: torch.Tensor, dof: int, log_prob: Any) -> GraspBatch:
+    """Draws in the priors' form (n, 5 | 7) -> a GraspBatch with ``log_q = log_prob(h)`` of the proposal's h."""
+    if dof == 6:
+        q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
+        h = torch.cat([hp[:, :3], q], dim=-1)
+        return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, log_prob(h))
+    angle = torch.atan2(hp[:, 4], hp[:, 3])
+    h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
+    return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, log_prob(h))
+
+
 class OccupancyPriorProposal(Proposal):
     """The planner's own prior p(h | o = 1, P) as a proposal (the seed's p_0), normalised.
 
@@ -634,10 +653,7 @@ class OccupancyPriorProposal(Proposal):
         return prior
 
     def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
-        if self.dof == 6:
-            return h
-        a = h[:, 3]
-        return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
+        return _to_prior_form(h, self.dof)
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
         n = _check_n(n)
@@ -645,13 +661,7 @@ class OccupancyPriorProposal(Proposal):
         prior = self.prior(context)
         with torch.no_grad():
             hp = prior.sample((n,), generator=g).to(torch.float64)
-        if self.dof == 6:
-            q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
-            h = torch.cat([hp[:, :3], q], dim=-1)
-            return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, self.log_prob(h, context))
-        angle = torch.atan2(hp[:, 4], hp[:, 3])
-        h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
-        return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+        return _batch_from_prior_form(hp, self.dof, lambda h: self.log_prob(h, context))
 
     def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
         h = self._check_h(h)
@@ -763,10 +773,7 @@ class RatioPosteriorProposal(Proposal):
         return model.ratio.forward_embedded(theta, x_emb).to(torch.float64)
 
     def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
-        if self.dof == 6:
-            return h
-        a = h[:, 3]
-        return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
+        return _to_prior_form(h, self.dof)
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
         n = _check_n(n)
@@ -778,13 +785,7 @@ class RatioPosteriorProposal(Proposal):
             idx = torch.multinomial(torch.softmax(logits, 0), n, replacement=True, generator=g) if n else \
                 torch.zeros(0, dtype=torch.long)
         hp = pool[idx]
-        if self.dof == 6:
-            q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
-            h = torch.cat([hp[:, :3], q], dim=-1)
-            return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, self.log_prob(h, context))
-        angle = torch.atan2(hp[:, 4], hp[:, 3])
-        h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
-        return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+        return _batch_from_prior_form(hp, self.dof, lambda h: self.log_prob(h, context))
 
     def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
         h = self._check_h(h)
