@@ -28,10 +28,8 @@ Pipeline (the seed's Ch. 9-10, with the proposal correction):
    They share the optimum for S = 1, but not the statistics: with ~3 %
    successes under the prior, the labelled loss spends 97 % of every batch on
    S = 0 tuples whose joint and negative terms nearly cancel, and their
-   gradient noise drowns the signal.  Measured on 200 ``grasp6_packed`` scenes
-   (one member, 600 steps, same optimiser): the labelled loss moved from
-   2 ln 2 = 1.3863 to 1.3856, the positive loss from 1.386 to 0.230 (AUC of
-   its log r for success on training rows 0.98).  The labelled form stays for
+   gradient noise drowns the signal (docs/BENCHMARKS.md, section 6, compares the
+   variants: ``benchmarks/bench_grasp_training.py``).  The labelled form stays for
    its success-probability identity (:mod:`bayesgrasp.planning.posterior`);
    a theta = h model reports p(S = 1 | h, obs) = min(1, r p) with p the
    training scenes' positive rate under the prior.
