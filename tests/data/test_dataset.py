@@ -45,7 +45,8 @@ def test_scenes_group_one_observation_with_its_grasps(folder) -> None:
     assert g["h"].shape == (5, 7)
     torch.testing.assert_close(g["h"][:, :3], torch.from_numpy(raw["position"]))
     torch.testing.assert_close(g["log_q"], torch.from_numpy(raw["log_q"]))
-    assert g["label"].dtype == torch.bool and g["proposal"] == ["mixture"] * 5
+    # A mixture records which component drew each grasp.
+    assert g["label"].dtype == torch.bool and len(g["proposal"]) == 5 and set(g["proposal"]) <= {"uniform", "surface"}
     assert (g["grasp_seed"] == 9).all()
     with pytest.raises(IndexError):
         ds.observation(3)

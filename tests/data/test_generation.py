@@ -50,7 +50,7 @@ def test_shipped_configs_load_and_validate() -> None:
         assert cfg["name"] == name
         kinds[name] = cfg["scene"]["kind"]
     assert kinds == {"single_depth": "single", "single_tsdf": "single", "packed_depth": "packed",
-                     "occupancy": "packed"}
+                     "occupancy": "packed", "grasp4_packed": "packed", "grasp6_packed": "packed"}
     assert load_config("single_tsdf")["tsdf"]["resolution"] == 40
     assert load_config("occupancy")["occupancy"]["n_points"] > 0
     assert load_config("packed_depth")["views"] == "side"
@@ -90,7 +90,8 @@ def test_shard_arrays_and_rows(shard, tiny_cfg) -> None:
     assert a["position"].shape == (g, 3) and a["quat_xyzw"].shape == (g, 4)
     np.testing.assert_allclose(np.linalg.norm(a["quat_xyzw"], axis=1), 1.0, atol=1e-9)
     assert a["grasp_seed"].tolist() == [3] * 12 + [4] * 12
-    assert set(a["proposal"].tolist()) == {"mixture"}
+    # The mixture's rows name the component that drew them; log_q is the whole mixture's density.
+    assert set(a["proposal"].tolist()) == {"uniform", "surface"}
     names = reason_names()
     assert ((a["reason"] == names.index("success")) == a["label"]).all()
     assert shard.counts["positives"] == int(a["label"].sum())
