@@ -76,7 +76,8 @@ def test_benchmark_map6_with_model_checkpoint(tmp_path, capsys, tiny_grasp_model
 
 def test_benchmark_refuses_bad_models_and_arguments(tmp_path, capsys, tiny_grasp_model6):
     assert main(["benchmark", "--planner", "map6", "--model", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m")]) == 2
-    assert "nowhere.pt not found" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "not found" in err and "nowhere.pt" in err
     assert main(["benchmark", "--planner", "map4", "--model", str(tiny_grasp_model6), "--out", str(tmp_path / "m")]) == 2
     assert "6-DoF grasp model" in capsys.readouterr().err
     assert main(["benchmark", "--planner", "uniform", "--model", str(tiny_grasp_model6), "--out", str(tmp_path / "m")]) == 2

@@ -191,7 +191,7 @@ def test_missing_default_model_is_a_clear_error(tmp_path, capsys):
         load_model(None, 4)
     assert main(["demo", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "ships no trained 4-DoF grasp model" in err and "--model STEM" in err
+    assert "no shipped 4-DoF grasp model" in err and "--model STEM" in err
 
 
 def test_demo_is_listed_in_help(capsys):

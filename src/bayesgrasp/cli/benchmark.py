@@ -48,37 +48,10 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def load_grasp_model(dof: int, stem: str | os.PathLike[str] | None = None, *, option: str = "--model") -> GraspModel:
-    """The grasp model of ``dof``: the checkpoint ``stem`` (``bayesgrasp.nre.checkpoint``) or the shipped one.
+    """The grasp model of ``dof`` (:func:`bayesgrasp.models.load_grasp_model`; ``option`` names the flag in errors)."""
+    from bayesgrasp.models import load_grasp_model as load
 
-    ``option`` names the command-line flag in error messages.
-
-    Raises:
-        FileNotFoundError: no such checkpoint, or no shipped model of that DoF.
-        TypeError: the checkpoint is not a GraspModel.
-        ValueError: the checkpoint's model has another DoF.
-    """
-    if stem is None:
-        from bayesgrasp.models import load_default_grasp_model
-
-        try:
-            return load_default_grasp_model(dof)
-        except FileNotFoundError as err:
-            raise FileNotFoundError(f"{err}; train one or pass {option} STEM (a GraspModel checkpoint)") from None
-    from bayesgrasp.nre.checkpoint import load
-    from bayesgrasp.planning.posterior import GraspModel
-
-    base = Path(stem)
-    if base.suffix in (".pt", ".json"):
-        base = base.with_suffix("")
-    for ext in (".pt", ".json"):
-        if not base.with_name(base.name + ext).is_file():
-            raise FileNotFoundError(f"{option} {stem}: {base.name}{ext} not found in {base.parent}")
-    model = load(base)
-    if not isinstance(model, GraspModel):
-        raise TypeError(f"{option} {stem} holds a {type(model).__name__}, not a GraspModel")
-    if model.dof != dof:
-        raise ValueError(f"{option} {stem} is a {model.dof}-DoF grasp model, {dof}-DoF needed")
-    return model.eval()
+    return load(dof, stem, option=option)
 
 
 def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None) -> Callable[[int], object]:

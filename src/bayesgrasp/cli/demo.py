@@ -73,40 +73,18 @@ def load_model(stem: str | Path | None, dof: int) -> tuple[Any, dict[str, Any]]:
         TypeError: the checkpoint is not a GraspModel.
         ValueError: the checkpoint is corrupted (``CheckpointError``) or has another DoF.
     """
-    from bayesgrasp.nre.checkpoint import load
-    from bayesgrasp.planning.posterior import GraspModel
+    from bayesgrasp.models import (
+        DEFAULT_GRASP_SHA256,
+        default_grasp_stem,
+        load_grasp_model,
+    )
 
-    if dof not in (4, 6):
-        raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+    model = load_grasp_model(dof, stem, option="--model", dof_option="--dof")
     if stem is None:
-        from bayesgrasp.models import (
-            DEFAULT_GRASP_SHA256,
-            default_grasp_stem,
-            load_default_grasp_model,
-        )
-
-        try:
-            model = load_default_grasp_model(dof)
-        except FileNotFoundError as err:
-            raise FileNotFoundError(
-                f"this version of bayesgrasp ships no trained {dof}-DoF grasp model yet ({err}); "
-                "pass a checkpoint with --model STEM (STEM.pt + STEM.json, written by "
-                "bayesgrasp.nre.checkpoint.save)"
-            ) from None
         return model, {"path": str(default_grasp_stem(dof)), "sha256": DEFAULT_GRASP_SHA256.get(dof)}
-    stem = Path(stem)
-    if stem.suffix in (".pt", ".json"):
-        stem = stem.with_suffix("")
-    pt, js = stem.with_name(stem.name + ".pt"), stem.with_name(stem.name + ".json")
-    missing = [str(p) for p in (pt, js) if not p.is_file()]
-    if missing:
-        raise FileNotFoundError(f"--model {stem}: checkpoint file(s) not found: {', '.join(missing)}")
-    model = load(stem)  # verifies the recorded sha256 of the weights
-    if not isinstance(model, GraspModel):
-        raise TypeError(f"--model {stem} holds a {type(model).__name__}, not a GraspModel")
-    if int(model.dof) != dof:
-        raise ValueError(f"--model {stem} is a {model.dof}-DoF model but --dof is {dof}; pass --dof {model.dof}")
-    return model.eval(), {"path": str(stem), "sha256": _sha256(pt)}
+    base = Path(stem)
+    base = base.with_suffix("") if base.suffix in (".pt", ".json") else base
+    return model, {"path": str(base), "sha256": _sha256(base.with_name(base.name + ".pt"))}
 
 
 def _finite_or_none(v: float) -> float | None:

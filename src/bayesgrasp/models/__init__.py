@@ -111,3 +111,43 @@ def load_default_grasp_model(dof: int = 4) -> GraspModel:
     if not isinstance(model, GraspModel):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a GraspModel")
     return model.eval()
+
+
+def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = "--model",
+                     dof_option: str | None = None) -> GraspModel:
+    """The grasp model of ``dof``: the checkpoint ``stem`` (``STEM.pt`` + ``STEM.json``), or the shipped one.
+
+    Args:
+        dof: 4 or 6; the model's DoF must match.
+        stem: a checkpoint written by ``bayesgrasp.nre.checkpoint.save`` (a trailing
+            ``.pt``/``.json`` is accepted); None for :func:`load_default_grasp_model`.
+        option, dof_option: the command-line flags to name in error messages.
+
+    Raises:
+        FileNotFoundError: no such checkpoint, or no shipped model of that DoF.
+        TypeError: the checkpoint is not a GraspModel.
+        ValueError: the checkpoint's model has another DoF (or its weights were altered).
+    """
+    if dof not in (4, 6):
+        raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+    if stem is None:
+        try:
+            return load_default_grasp_model(dof)
+        except FileNotFoundError as err:
+            raise FileNotFoundError(f"{err}; train one or pass {option} STEM (a GraspModel checkpoint)") from None
+    from bayesgrasp.nre.checkpoint import load
+    from bayesgrasp.planning.posterior import GraspModel
+
+    base = Path(stem)
+    if base.suffix in (".pt", ".json"):
+        base = base.with_suffix("")
+    missing = [str(base.with_name(base.name + ext)) for ext in (".pt", ".json") if not base.with_name(base.name + ext).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{option} {stem}: checkpoint file(s) not found: {', '.join(missing)}")
+    model = load(base)  # verifies the weights against the sha256 its JSON records
+    if not isinstance(model, GraspModel):
+        raise TypeError(f"{option} {stem} holds a {type(model).__name__}, not a GraspModel")
+    if int(model.dof) != dof:
+        hint = f"; pass {dof_option} {model.dof}" if dof_option else ""
+        raise ValueError(f"{option} {stem} is a {model.dof}-DoF grasp model, {dof}-DoF needed{hint}")
+    return model.eval()
