@@ -34,7 +34,7 @@ budget (scenes, total CPU seconds), the CPU and the exact command.
 
 Usage:
     python benchmarks/bench_grasp_planning.py --out runs/heldout [--scenes 200] [--dofs 4,6]
-        [--model4 STEM] [--model6 STEM] [--n-prior 1800 --k 20 --steps 100]
+        [--model4 STEM] [--model6 STEM] [--n-prior 1000 --k 10 --steps 50] [--methods map,mle]
 Smoke test (untrained model saved with bayesgrasp.nre.checkpoint.save):
     python benchmarks/bench_grasp_planning.py --out /tmp/smoke --scenes 3 --dofs 6 --model6 /tmp/tiny6
 """

@@ -80,8 +80,8 @@ class MAPPlanner:
         name: name in the logs (default ``map{dof}`` / ``mle{dof}``).
         **plan_options: passed to :func:`~bayesgrasp.planning.planner.plan`
             (``prior_sampler``, ``n_prior``, ``k``, ``steps``, ``method``, ``n_alternatives``,
-            ``n_success_samples``, ``n_posterior_samples``, ...); default the seed's
-            1800 / 20 / 100.
+            ``n_success_samples``, ``n_posterior_samples``, ...); default ``plan``'s
+            1000 / 10 / 50 (the seed's recipe: ``n_prior=1800, k=20, steps=100``).
 
     Calling it on an observation with nothing above the table, or one whose
     occupancy is (almost) zero everywhere so that the prior cannot be sampled,
