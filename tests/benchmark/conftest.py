@@ -19,6 +19,28 @@ def box_observation(box: Box, views: list[np.ndarray] | None = None, scale: floa
     return Observation(depths, intr.K, np.stack(views))
 
 
+def _box_distance(points: np.ndarray, box: Box) -> np.ndarray:
+    """Euclidean distance (0 inside) of points (N, 3) to a yawed :class:`Box`."""
+    d = points - np.asarray(box.center)
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    local = np.c_[d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c, d[:, 2]]
+    return np.linalg.norm(np.maximum(np.abs(local) - np.asarray(box.extent) / 2, 0.0), axis=1)
+
+
+@pytest.fixture(scope="session")
+def box_distance():
+    """``(points (N, 3), box) -> (N,)`` distance to the box (0 inside)."""
+    return _box_distance
+
+
+@pytest.fixture(scope="session")
+def occupancy_network():
+    """The shipped occupancy network, loaded once for the benchmark tests."""
+    from bayesgrasp.models import load_default_occupancy
+
+    return load_default_occupancy()
+
+
 @pytest.fixture(scope="session")
 def render_box():
     """:func:`box_observation` as a fixture (test modules cannot import conftest under importlib mode)."""

@@ -12,19 +12,11 @@ OFFSET = 0.05  # Panda fingertip centre along the grasp frame's +z
 TINY = {"n_prior": 100, "k": 4, "steps": 5, "n_success_samples": 200}
 
 
-def _distance_to_box(points: np.ndarray, centre, size, yaw: float) -> np.ndarray:
-    """Euclidean distance (0 inside) of points (N, 3) to a yawed box."""
-    d = points - np.asarray(centre)
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = np.c_[d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c, d[:, 2]]
-    return np.linalg.norm(np.maximum(np.abs(local) - np.asarray(size) / 2, 0.0), axis=1)
 
 
 @pytest.fixture(scope="module")
-def occupancy():
-    from bayesgrasp.models import load_default_occupancy
-
-    return load_default_occupancy()
+def occupancy(occupancy_network):
+    return occupancy_network
 
 
 def _model(occupancy, dof: int):
@@ -49,7 +41,7 @@ def _positions(out: PlannerOutput) -> np.ndarray:
     return np.stack([g.position for g in out.grasps])
 
 
-def test_map6_ranked_world_frame_grasps_on_the_object(model6, thin_box, thin_box_observation):
+def test_map6_ranked_world_frame_grasps_on_the_object(model6, thin_box, thin_box_observation, box_distance):
     planner = MAPPlanner(model6, seed=0, **TINY)
     assert planner.name == "map6"
     out = planner(thin_box_observation)
@@ -66,7 +58,7 @@ def test_map6_ranked_world_frame_grasps_on_the_object(model6, thin_box, thin_box
     tips = np.stack([g.position + OFFSET * g.approach for g in out.grasps])
     lo, hi = np.asarray(model6.prior_low), np.asarray(model6.prior_high)
     assert (tips >= lo - 1e-6).all() and (tips <= hi + 1e-6).all()
-    assert (_distance_to_box(tips, thin_box.center, thin_box.extent, thin_box.yaw) < 0.03).all()
+    assert (box_distance(tips, thin_box) < 0.03).all()
     x = _positions(out)
     assert (x >= -0.05).all() and (x <= 0.35).all()
     assert 0.0 <= plan.grasps[0].success_probability <= 1.0

@@ -22,19 +22,11 @@ def _fingertips(out: PlannerOutput) -> np.ndarray:
     return np.stack([g.position + OFFSET * g.approach for g in out.grasps])
 
 
-def _distance_to_box(points: np.ndarray, centre, size, yaw: float) -> np.ndarray:
-    """Euclidean distance (0 inside) of points (N, 3) to a yawed box."""
-    d = points - np.asarray(centre)
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = np.c_[d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c, d[:, 2]]
-    return np.linalg.norm(np.maximum(np.abs(local) - np.asarray(size) / 2, 0.0), axis=1)
 
 
 @pytest.fixture(scope="module")
-def network():
-    from bayesgrasp.models import load_default_occupancy
-
-    return load_default_occupancy()
+def network(occupancy_network):
+    return occupancy_network
 
 
 def test_uniform6_fingertip_centre_uniform_in_box_and_orientation_uniform(thin_box_observation):
@@ -79,29 +71,29 @@ def test_same_seed_same_grasps_and_reseed(thin_box_observation):
     assert not np.allclose(first, [g.position for g in c(thin_box_observation).grasps])
 
 
-def test_occupancy4_puts_the_fingertips_in_the_box(network, thin_box, thin_box_observation):
+def test_occupancy4_puts_the_fingertips_in_the_box(network, thin_box, thin_box_observation, box_distance):
     planner = OccupancyPriorPlanner(0, network=network, dof=4, n_samples=200)
     assert planner.name == "occupancy4"
     out = planner(thin_box_observation)
     assert len(out) == 200
     approach = np.stack([g.approach for g in out.grasps])
     assert np.allclose(approach, [0, 0, -1], atol=1e-9)
-    near = _distance_to_box(_fingertips(out), thin_box.center, thin_box.extent, thin_box.yaw) < 0.01
+    near = box_distance(_fingertips(out), thin_box) < 0.01
     uniform = UniformPriorPlanner(0, dof=4, n_samples=200)(thin_box_observation)
-    near_u = _distance_to_box(_fingertips(uniform), thin_box.center, thin_box.extent, thin_box.yaw) < 0.01
+    near_u = box_distance(_fingertips(uniform), thin_box) < 0.01
     assert near.mean() > 0.8 and near_u.mean() < 0.2
     # Same seed, same observation -> same draws (point-cloud resampling included).
     again = OccupancyPriorPlanner(0, network=network, dof=4, n_samples=200)(thin_box_observation)
     assert np.array_equal(_fingertips(out), _fingertips(again))
 
 
-def test_occupancy6_scores_by_occupancy_sorted(network, thin_box, thin_box_observation):
+def test_occupancy6_scores_by_occupancy_sorted(network, thin_box, thin_box_observation, box_distance):
     out = OccupancyPriorPlanner(3, network=network, dof=6, n_samples=50, score="occupancy")(thin_box_observation)
     assert len(out) == 50 and np.all(np.diff(out.scores) <= 0)
     assert (out.scores >= 0).all() and (out.scores <= 1).all() and out.scores[0] > 0.5
     z = np.stack([g.approach for g in out.grasps])
     assert z[:, 2].max() > 0 and z[:, 2].min() < 0  # not top-down
-    near = _distance_to_box(_fingertips(out), thin_box.center, thin_box.extent, thin_box.yaw) < 0.01
+    near = box_distance(_fingertips(out), thin_box) < 0.01
     assert near.mean() > 0.8
 
 
