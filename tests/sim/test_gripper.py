@@ -109,6 +109,8 @@ def test_spec_validation() -> None:
         ClosingBox((0, 0, 0), (0.1, 0.0, 0.1))
     with pytest.raises(ValueError, match="finger_force"):
         PandaHand(finger_force=0.0)
+    with pytest.raises(ValueError, match="closing must be one of"):
+        PandaHand(closing="torque")
     with pytest.raises(ValueError, match="grasp_type"):
         ThreeFingerHand().check_grasp_type("power")
     assert ThreeFingerHand().check_grasp_type(None) == "basic"
@@ -125,6 +127,35 @@ def test_panda_spec_matches_the_benchmark_hand() -> None:
     text = path.read_text()
     assert path.is_file() and 'filename="franka_panda/' not in text and "/franka_panda/meshes/" in text
     assert spec.resolved_urdf() == path  # cached by content
+
+
+def test_panda_fingers_are_the_reference_hands(world, panda) -> None:
+    """Finger contacts as in the benchmark's reference hand (VGN's panda/hand.urdf): soft contacts
+    (stiffness 30000, damping 1000), spinning friction 0.1, lateral friction 1.0; closing by position
+    control under the 20 N effort."""
+    assert panda.spec.closing == "position" and panda.spec.finger_force == 20.0
+    c = world.client
+    for name in panda.spec.joint_names:
+        j = panda.joints[name]
+        info = pybullet.getDynamicsInfo(panda.body, j, physicsClientId=c)
+        lateral, spinning, stiffness, damping = info[1], info[7], info[9], info[8]
+        assert lateral == pytest.approx(1.0) and spinning == pytest.approx(0.1)
+        assert stiffness == pytest.approx(30000.0) and damping == pytest.approx(1000.0)
+        assert pybullet.getJointInfo(panda.body, j, physicsClientId=c)[10] == pytest.approx(20.0)  # effort
+
+
+@pytest.mark.parametrize("closing", ["position", "velocity"])
+def test_both_closings_close_an_empty_hand(world, closing) -> None:
+    """Closing on nothing ends (nearly) shut in 0.5 s with either controller."""
+    hand = Gripper(world, PandaHand(closing=closing))
+    T = np.eye(4)
+    T[:3, 3] = (0.15, 0.15, 0.5)
+    hand.reset(T)
+    assert hand.width() == pytest.approx(0.08)
+    hand.close()
+    for _ in range(120):
+        pybullet.stepSimulation(physicsClientId=world.client)
+    assert hand.width() < 0.008
 
 
 def test_panda_frames_measured_with_rays(world, panda) -> None:
@@ -165,8 +196,9 @@ def test_panda_fingers_close_coupled_and_stop_at_an_obstacle(world, panda) -> No
         panda.reset(T)
         panda.close(20.0)
         world.step(120)
-        # width() reads the joints: the object's width plus both pads' margins.
-        assert panda.width() == pytest.approx(0.03 + 2 * PANDA_COLLISION_MARGIN, abs=5e-4)
+        # width() reads the joints: the object's width plus both pads' margins, less each soft
+        # pad's sinking under the finger force (force / contact stiffness = 20 / 30000 m).
+        assert panda.width() == pytest.approx(0.03 + 2 * (PANDA_COLLISION_MARGIN - 20.0 / 30000.0), abs=3e-4)
     finally:
         pybullet.removeBody(cube, physicsClientId=world.client)
         panda.park()

@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from scipy import ndimage
 from torch import nn
 
+from bayesgrasp._shared import shared_path
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
 from bayesgrasp.rng import SeedLike, torch_generator
 
@@ -66,16 +67,12 @@ WEIGHTS_ENV = "BAYESGRASP_VGN_WEIGHTS"
 
 
 def default_weights_path() -> Path:
-    """``$BAYESGRASP_VGN_WEIGHTS`` if set, else ``<repo root>/../shared/baselines/vgn_conv.pth``.
-
-    The repo root is three levels above this package's source folder
-    (``<root>/src/bayesgrasp/benchmark``), i.e. a source checkout.
-    """
+    """``$BAYESGRASP_VGN_WEIGHTS`` if set, else ``baselines/vgn_conv.pth`` in the shared folder
+    (:func:`bayesgrasp._shared.shared_root`: ``$BAYESGRASP_SHARED`` or ``shared/`` beside the checkout)."""
     env = os.environ.get(WEIGHTS_ENV)
     if env:
         return Path(env)
-    repo_root = Path(__file__).resolve().parents[3]
-    return repo_root.parent / "shared" / "baselines" / "vgn_conv.pth"
+    return shared_path("baselines", "vgn_conv.pth")
 
 
 def _conv(c_in: int, c_out: int, k: int, stride: int = 1) -> nn.Conv3d:

@@ -45,6 +45,13 @@ from bayesgrasp.sim.world import World
 #: Controllers a :class:`GripperSpec` may name.
 CONTROLLERS = ("parallel_jaw", "underactuated")
 
+#: How a parallel jaw closes (:attr:`GripperSpec.closing`): ``"position"`` drives both finger
+#: joints by position control towards 0 under the finger force, as the clutter benchmark's
+#: reference simulator (VGN) does; ``"velocity"`` drives them at -0.1 m/s under the same
+#: force limit (bayesgrasp <= 0.1's lift test, kept to relabel or reproduce data made with it:
+#: it loses grasps the reference keeps, 15 of 153 reference successes on the standard packed set).
+CLOSINGS = ("position", "velocity")
+
 #: Joints the underactuated controller drives (fingers B and C with a spread
 #: joint, the thumb A without).
 UNDERACTUATED_JOINTS = (
@@ -183,6 +190,8 @@ class GripperSpec:
         joint_names: the URDF joints the controller drives: two prismatic
             finger joints for ``"parallel_jaw"``; :data:`UNDERACTUATED_JOINTS`
             for ``"underactuated"``.
+        closing: how a parallel jaw closes, one of :data:`CLOSINGS`
+            (ignored by the underactuated controller).
     """
 
     name: str
@@ -197,6 +206,7 @@ class GripperSpec:
     min_width: float = 0.008
     hand_max_force: float = 300.0
     joint_names: tuple[str, ...] = ()
+    closing: str = "position"
 
     def __post_init__(self) -> None:
         T = check_transform(self.T_flange_tcp, "T_flange_tcp").copy()
@@ -209,6 +219,8 @@ class GripperSpec:
                 raise ValueError(f"{attr} must be finite and > 0, got {v!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if self.closing not in CLOSINGS:
+            raise ValueError(f"closing must be one of {CLOSINGS}, got {self.closing!r}")
         if not self.grasp_types:
             raise ValueError("grasp_types must name at least one grasp type")
         missing = [t for t in self.grasp_types if t not in self.closing_boxes]
@@ -268,12 +280,20 @@ class PandaHand(GripperSpec):
     palm face at z = +0.0038 in it), +z approach, y closing axis (left finger
     at +y), fingertips at z = +0.05.  Symmetric under a pi rotation about z.
 
+    Meshes from ``pybullet_data``; finger contacts (soft: stiffness 30000,
+    damping 1000; spinning friction 0.1), effort (20 N) and the position-
+    controlled closing are those of the clutter benchmark's reference hand
+    (VGN's simulator), so labels agree with it (``docs/BENCHMARKS.md``,
+    lift-test fidelity).
+
     Args:
         finger_force: closing force per finger, N (default 20 N: the
-            URDF's nominal finger effort in ``pybullet_data``).
+            reference hand's finger effort).
+        closing: ``"position"`` (the reference's closing, default) or
+            ``"velocity"`` (the earlier lift test's; see :data:`CLOSINGS`).
     """
 
-    def __init__(self, *, finger_force: float = 20.0) -> None:
+    def __init__(self, *, finger_force: float = 20.0, closing: str = "position") -> None:
         tcp_z = PANDA_FINGER_BASE_Z + PANDA_FINGER_LENGTH - 0.05
         half_open = 0.04
         lo = (-PANDA_FINGER_HALF_WIDTH, -half_open, PANDA_PALM_Z - tcp_z)
@@ -289,6 +309,7 @@ class PandaHand(GripperSpec):
             closing_boxes={"parallel": ClosingBox.from_bounds(lo, hi)},
             finger_force=finger_force,
             joint_names=("panda_finger_joint1", "panda_finger_joint2"),
+            closing=closing,
         )
 
     def resolved_urdf(self) -> Path:
@@ -499,10 +520,16 @@ class Gripper:
         c = self.client
         if self.spec.controller == "parallel_jaw":
             for name in self.spec.joint_names:
-                # Velocity control under a force limit: the finger stalls at contact
-                # pressing with exactly `force`.
-                pybullet.setJointMotorControl2(self.body, self.joints[name], pybullet.VELOCITY_CONTROL,
-                                               targetVelocity=-0.1, force=force, physicsClientId=c)
+                if self.spec.closing == "position":
+                    # The reference simulator's closing: position control towards fully
+                    # closed, the motor force capped at `force` (it saturates on contact).
+                    pybullet.setJointMotorControl2(self.body, self.joints[name], pybullet.POSITION_CONTROL,
+                                                   targetPosition=0.0, force=force, physicsClientId=c)
+                else:
+                    # Velocity control under a force limit: the finger stalls at contact
+                    # pressing with exactly `force`.
+                    pybullet.setJointMotorControl2(self.body, self.joints[name], pybullet.VELOCITY_CONTROL,
+                                                   targetVelocity=-0.1, force=force, physicsClientId=c)
             return
         self._phase = {f: 0 for f in "abc"}
         for f in "abc":

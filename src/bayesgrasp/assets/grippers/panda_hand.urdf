@@ -5,7 +5,10 @@
      The grasp (TCP) frame is 0.0622 m along +z from the flange: fingertips
      (z = 0.0584 + 0.0538 = 0.1122 in the flange frame) lie at z = +0.05 in it.
      Fingers: prismatic along +y (left) / -y (right), 0 .. 0.04 m each
-     (opening 0 .. 0.08 m between the inner pad faces). -->
+     (opening 0 .. 0.08 m between the inner pad faces).
+     Finger contacts, effort and limits are the clutter benchmark's reference hand
+     (VGN's panda/hand.urdf): soft contacts (stiffness 30000, damping 1000),
+     spinning friction 0.1, lateral friction 1.0, effort 20 N, velocity 0.2 m/s. -->
 <robot name="bayesgrasp_panda_hand">
   <link name="panda_hand">
     <inertial>
@@ -24,8 +27,10 @@
   <link name="panda_leftfinger">
     <contact>
       <friction_anchor/>
+      <stiffness value="30000.0"/>
+      <damping value="1000.0"/>
+      <spinning_friction value="0.1"/>
       <lateral_friction value="1.0"/>
-      <spinning_friction value="0.01"/>
     </contact>
     <inertial>
       <origin rpy="0 0 0" xyz="0 0.01 0.03"/>
@@ -42,8 +47,10 @@
   <link name="panda_rightfinger">
     <contact>
       <friction_anchor/>
+      <stiffness value="30000.0"/>
+      <damping value="1000.0"/>
+      <spinning_friction value="0.1"/>
       <lateral_friction value="1.0"/>
-      <spinning_friction value="0.01"/>
     </contact>
     <inertial>
       <origin rpy="0 0 0" xyz="0 -0.01 0.03"/>
@@ -64,13 +71,13 @@
     <child link="panda_leftfinger"/>
     <origin rpy="0 0 0" xyz="0 0 0.0584"/>
     <axis xyz="0 1 0"/>
-    <limit effort="70" lower="0.0" upper="0.04" velocity="0.2"/>
+    <limit effort="20" lower="0.0" upper="0.04" velocity="0.2"/>
   </joint>
   <joint name="panda_finger_joint2" type="prismatic">
     <parent link="panda_hand"/>
     <child link="panda_rightfinger"/>
     <origin rpy="0 0 0" xyz="0 0 0.0584"/>
     <axis xyz="0 -1 0"/>
-    <limit effort="70" lower="0.0" upper="0.04" velocity="0.2"/>
+    <limit effort="20" lower="0.0" upper="0.04" velocity="0.2"/>
   </joint>
 </robot>
