@@ -208,6 +208,26 @@ def test_vgn_plans_a_grasp_on_a_single_box(thin_box_observation, thin_box: Box) 
 
 
 @needs_weights
+def test_random_selection_draws_one_peak_uniformly_and_is_seeded(thin_box_observation) -> None:
+    """VGN's own rule: a uniformly random peak above the threshold, returned alone; seeded."""
+    grid = thin_box_observation.tsdf().vgn_grid()
+    ranked = VGNPlanner(threshold=0.5)(grid)
+    assert len(ranked) >= 2  # a low threshold leaves several peaks to choose from
+    net = VGNPlanner().net
+    picks = [VGNPlanner(net, threshold=0.5, selection="random", seed=s)(grid) for s in range(40)]
+    assert all(len(p) == 1 and p.best.planner == "vgn-random" for p in picks)
+    chosen = {tuple(np.round(p.best.position, 6)) for p in picks}
+    peaks = {tuple(np.round(g.position, 6)) for g in ranked.grasps}
+    assert chosen <= peaks and len(chosen) >= 2  # not always the best one
+    again = VGNPlanner(net, threshold=0.5, selection="random", seed=7)(grid)
+    np.testing.assert_array_equal(again.best.position, picks[7].best.position)
+    with pytest.raises(ValueError, match="needs a seed"):
+        VGNPlanner(net, selection="random")
+    with pytest.raises(ValueError, match="selection"):
+        VGNPlanner(net, selection="first")
+
+
+@needs_weights
 def test_vgn_best_grasp_lifts_a_simulated_block(sim_single_block) -> None:
     """Physical check of the frames: VGN's top grasp, executed by the lift test, lifts the block
     (seed 2: a 2.5 x 10 x 4 cm box, which cannot be lifted across its 10 cm side)."""

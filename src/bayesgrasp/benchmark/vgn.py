@@ -43,7 +43,7 @@ from torch import nn
 
 from bayesgrasp._shared import shared_path
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
-from bayesgrasp.rng import SeedLike, torch_generator
+from bayesgrasp.rng import NumpySeedLike, SeedLike, numpy_rng, torch_generator
 
 __all__ = [
     "VGN_GRID_SIZE",
@@ -311,6 +311,11 @@ class VGNPlanner:
             or an already loaded :class:`VGNNet`.
         device: torch device for the network.
         threshold, min_width, max_width, max_grasps, voxel_offset: see :func:`vgn_postprocess`.
+        selection: which peak the benchmark executes: ``"best"`` (default: grasps ranked by
+            quality, deterministic) or ``"random"`` (VGN's own benchmark code shuffles its peaks
+            above the threshold and executes the first: a uniformly random peak, returned alone;
+            reported as ``vgn-random``).
+        seed: seeds the shuffle of ``selection="random"`` (int or numpy Generator; required there).
 
     Call it on an :class:`~bayesgrasp.benchmark.planner.Observation` (its fused
     TSDF is used) or on a grid ``(1, 40, 40, 40)`` in the (tsdf + 1) / 2 encoding.
@@ -330,7 +335,17 @@ class VGNPlanner:
         max_width: float = 0.07,
         max_grasps: int | None = None,
         voxel_offset: float = 0.0,
+        selection: str = "best",
+        seed: NumpySeedLike | None = None,
     ) -> None:
+        if selection not in ("best", "random"):
+            raise ValueError(f"selection must be 'best' or 'random', got {selection!r}")
+        if selection == "random" and seed is None:
+            raise ValueError("selection='random' needs a seed (int or numpy Generator)")
+        self.selection = selection
+        self.rng = numpy_rng(seed) if selection == "random" else None
+        if selection == "random":
+            self.name = "vgn-random"
         self.voxel_offset = float(voxel_offset)
         self.net = weights if isinstance(weights, VGNNet) else load_vgn_weights(path=weights)
         self.net = self.net.to(device).eval()
@@ -355,6 +370,11 @@ class VGNPlanner:
             g, quality, quat, width, threshold=self.threshold, min_width=self.min_width,
             max_width=self.max_width, max_grasps=self.max_grasps, voxel_offset=self.voxel_offset,
         )
+        if self.rng is not None and len(scores):
+            # VGN's rule: one uniformly random peak (the output holds just that grasp, keeping the
+            # ranked-output contract; its score is its quality).
+            k = int(self.rng.integers(len(scores)))
+            pos, quats, widths, scores = pos[k:k + 1], quats[k:k + 1], widths[k:k + 1], scores[k:k + 1]
         grasps = tuple(
             Grasp(p, q, float(w), float(s), self.name) for p, q, w, s in zip(pos, quats, widths, scores)
         )
