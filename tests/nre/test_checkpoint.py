@@ -1,10 +1,13 @@
-"""Checkpoints: exact round trips, integrity and version checks, registry."""
+"""Checkpoints: exact round trips, integrity and version checks, the checksum over the JSON, registry."""
 
 from __future__ import annotations
 
+import ast
 import json
 import math
+import re
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -39,6 +42,13 @@ def _estimator(seed: int = 0) -> RatioEstimator:
     )
 
 
+def _rewrite(js: Path, meta: dict) -> None:
+    """Write ``meta`` with a checksum matching its content (a consistent, deliberate edit)."""
+    meta = {k: v for k, v in meta.items() if k not in ("checksum", "checksum_parts")}
+    meta["checksum"] = checkpoint.content_checksum(meta)
+    js.write_text(json.dumps(meta))
+
+
 def _obs(n: int, seed: int) -> torch.Tensor:
     g = _gen(seed)
     a = torch.rand(n, generator=g) * 6
@@ -50,8 +60,9 @@ def test_estimator_with_embeddings_round_trips_exactly(tmp_path) -> None:
     pt, js = save(est, tmp_path / "model")
     assert pt.name == "model.pt" and js.name == "model.json"
     meta = json.loads(js.read_text())
-    assert meta["format_version"] == 1 and meta["class"] == "RatioEstimator"
-    assert set(meta) >= {"config", "bayesgrasp_version", "sha256", "created"}
+    assert meta["format_version"] == checkpoint.FORMAT_VERSION == 2 and meta["class"] == "RatioEstimator"
+    assert set(meta) >= {"config", "bayesgrasp_version", "sha256", "created", "checksum", "checksum_parts"}
+    assert meta["checksum"] == checkpoint.content_checksum(meta)
     back = load(tmp_path / "model")
     assert type(back) is RatioEstimator and type(back.x_embedding) is ProductEmbedding
     theta, x = _grasps(20, seed=1), _obs(20, seed=2)
@@ -101,9 +112,9 @@ def test_tampered_weights_fail_the_checksum(tmp_path) -> None:
 def test_future_format_version_is_refused(tmp_path) -> None:
     _, js = save(_estimator(), tmp_path / "m")
     meta = json.loads(js.read_text())
-    meta["format_version"] = 2
-    js.write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match="format_version 2"):
+    meta["format_version"] = 3
+    _rewrite(js, meta)
+    with pytest.raises(CheckpointError, match="format_version 3"):
         load(tmp_path / "m")
 
 
@@ -111,28 +122,28 @@ def test_unknown_class_and_mismatched_config(tmp_path) -> None:
     _, js = save(_estimator(), tmp_path / "m")
     meta = json.loads(js.read_text())
     bad = dict(meta, **{"class": "os.system"})
-    js.write_text(json.dumps(bad))
+    _rewrite(js, bad)
     with pytest.raises(CheckpointError, match="unknown checkpoint class"):
         load(tmp_path / "m")
     # the recorded module is imported only inside bayesgrasp
     assert meta["module"] == "bayesgrasp.nre.estimators"
     already = "this" in sys.modules
-    js.write_text(json.dumps(dict(meta, **{"class": "Zen", "module": "this"})))
+    _rewrite(js, dict(meta, **{"class": "Zen", "module": "this"}))
     with pytest.raises(CheckpointError, match="unknown checkpoint class"):
         load(tmp_path / "m")
     assert ("this" in sys.modules) == already
     bad = json.loads(json.dumps(meta))
     bad["config"]["hidden"] = [16, 8, 8]
-    js.write_text(json.dumps(bad))
+    _rewrite(js, bad)
     with pytest.raises(CheckpointError, match="missing keys"):
         load(tmp_path / "m")
     bad["config"]["hidden"] = [32, 8]
-    js.write_text(json.dumps(bad))
+    _rewrite(js, bad)
     with pytest.raises(CheckpointError, match="shape"):
         load(tmp_path / "m")
     del meta["sha256"]
-    js.write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match="sha256"):
+    _rewrite(js, meta)
+    with pytest.raises(CheckpointError, match="lacks the field 'sha256'"):
         load(tmp_path / "m")
     with pytest.raises(FileNotFoundError):
         load(tmp_path / "absent")
@@ -170,3 +181,157 @@ def test_register_checkpointable(tmp_path) -> None:
             save(sub, tmp_path / "sub")
     finally:
         checkpoint.REGISTRY.pop("test_checkpoint.Scale", None)
+
+
+# ------------------------------------------------- the checksum covers the JSON
+
+
+def test_an_edited_config_is_refused_naming_the_file_and_the_fields(tmp_path) -> None:
+    _, js = save(_estimator(), tmp_path / "m")
+    meta = json.loads(js.read_text())
+    assert meta["config"]["activation"] == "silu"
+    # Same keys and shapes, another behaviour: only the checksum over the JSON can catch it.
+    meta["config"]["activation"] = "relu"
+    meta["config"]["hidden"] = [16, 8]  # unchanged value: not reported
+    js.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    with pytest.raises(CheckpointError, match=r"m\.json was changed after it was saved") as err:
+        load(tmp_path / "m")
+    assert "changed: config.activation)" in str(err.value)
+    with pytest.raises(CheckpointError, match="config.activation"):
+        checkpoint.read_metadata(tmp_path / "m")
+    # The class, the module and the recorded weights' hash are covered too.
+    original = dict(meta, config=dict(meta["config"], activation="silu"))
+    for field, value in (("class", "RatioEnsemble"), ("module", "bayesgrasp.nre.ensembles"), ("sha256", "0" * 64)):
+        js.write_text(json.dumps(dict(original, **{field: value})))
+        with pytest.raises(CheckpointError, match=f"changed: {field}\\)"):
+            load(tmp_path / "m")
+    # An added field is named as such.
+    js.write_text(json.dumps(dict(original, extra=1)))
+    with pytest.raises(CheckpointError, match="added: extra"):
+        load(tmp_path / "m")
+
+
+def test_layout_and_the_creation_time_do_not_matter(tmp_path) -> None:
+    est = _estimator(seed=2)
+    _, js = save(est, tmp_path / "m")
+    meta = json.loads(js.read_text())
+    # Another key order, no indentation, another timestamp: the same content.
+    js.write_text(json.dumps(dict(reversed(list(dict(meta, created="2000-01-01T00:00:00+00:00").items())))))
+    theta, x = _grasps(4, seed=1), _obs(4, seed=2)
+    assert torch.equal(load(tmp_path / "m")(theta, x), est(theta, x))
+    # int 1 and float 1.0 are different content
+    assert checkpoint.content_checksum({"a": 1}) != checkpoint.content_checksum({"a": 1.0})
+    assert checkpoint.content_checksum({"a": 1, "b": [0.1]}) == checkpoint.content_checksum({"b": [0.1], "a": 1})
+
+
+def _legacy(js: Path, **changes: object) -> dict:
+    """Rewrite ``js`` as the previous format wrote it (format 1: no checksum over the JSON)."""
+    meta = {k: v for k, v in json.loads(js.read_text()).items() if k not in ("checksum", "checksum_parts")}
+    meta.update(format_version=1, **changes)
+    js.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    return meta
+
+
+def test_format_1_is_refused_with_how_to_resave_and_upgrade_does_it(tmp_path) -> None:
+    est = _estimator(seed=4)
+    pt, js = save(est, tmp_path / "m")
+    legacy = _legacy(js)
+    with pytest.raises(CheckpointError, match=r"m\.json has format_version 1") as err:
+        load(tmp_path / "m")
+    assert "upgrade(" in str(err.value) and str(tmp_path / "m") in str(err.value)
+    assert checkpoint.upgrade(tmp_path / "m") == js
+    meta = json.loads(js.read_text())
+    assert meta["format_version"] == 2 and meta["checksum"] == checkpoint.content_checksum(meta)
+    assert {k: v for k, v in meta.items() if k not in ("checksum", "checksum_parts", "format_version")} == {
+        k: v for k, v in legacy.items() if k != "format_version"}
+    theta, x = _grasps(4, seed=1), _obs(4, seed=2)
+    assert torch.equal(load(tmp_path / "m")(theta, x), est(theta, x))
+    assert checkpoint.upgrade(tmp_path / "m") == js and json.loads(js.read_text()) == meta  # idempotent
+    # upgrade verifies the weights and the config before vouching for them
+    _legacy(js)
+    torch.save(_estimator(seed=9).state_dict(), pt)
+    with pytest.raises(CheckpointError, match="checksum mismatch"):
+        checkpoint.upgrade(tmp_path / "m")
+    assert json.loads(js.read_text())["format_version"] == 1
+
+
+# ---------------------------------------------------- registry: an explicit list
+
+
+def _fresh_modules() -> set[str]:
+    return set(sys.modules)
+
+
+def test_a_json_naming_the_cli_entry_module_imports_nothing(tmp_path) -> None:
+    stem = tmp_path / "m"
+    _, js = save(_estimator(), stem)
+    load(stem)  # whatever load itself imports is imported now
+    meta = json.loads(js.read_text())
+    target = "bayesgrasp.cli.__main__"
+    already = target in sys.modules
+    cases = [
+        # format 1, as the previous loader read it (it imported any bayesgrasp.* module named here)
+        (lambda: _legacy(js, **{"class": "CliMain", "module": target}), "format_version 1"),
+        # the current format, consistently checksummed
+        (lambda: _rewrite(js, dict(meta, **{"class": "CliMain", "module": target})), "unknown checkpoint class 'CliMain'"),
+        (lambda: _rewrite(js, dict(meta, **{"module": target})), "lists it in 'bayesgrasp.nre.estimators'"),
+    ]
+    for write, message in cases:
+        write()
+        before = _fresh_modules()
+        with pytest.raises(CheckpointError, match=re.escape(message)) as err:
+            load(stem)
+        assert str(js) in str(err.value)
+        assert _fresh_modules() - before == set()
+        assert (target in sys.modules) == already
+
+
+def test_a_nested_module_spec_is_held_to_the_list_too(tmp_path) -> None:
+    stem = tmp_path / "ens"
+    _, js = save(RatioEnsemble([_estimator(seed=s) for s in range(2)]), stem)
+    load(stem)
+    meta = json.loads(js.read_text())
+    assert meta["config"]["members"][1]["module"] == "bayesgrasp.nre.estimators"
+    meta["config"]["members"][1]["module"] = "bayesgrasp.cli.__main__"
+    _rewrite(js, meta)
+    before = _fresh_modules()
+    with pytest.raises(CheckpointError, match="recorded with module 'bayesgrasp.cli.__main__'"):
+        load(stem)
+    assert _fresh_modules() - before == set()
+
+
+def test_registry_lists_every_decorated_class_and_nothing_else() -> None:
+    from bayesgrasp.nre import registry
+
+    src = Path(checkpoint.__file__).resolve().parents[1]
+    decorated: dict[str, str] = {}
+    pattern = re.compile(r"^@(?:register_checkpointable|_register)\(\"([^\"]+)\"\)\s*\nclass (\w+)", re.M)
+    for path in src.rglob("*.py"):
+        module = ".".join(path.relative_to(src.parent).with_suffix("").parts)
+        for name, cls in pattern.findall(path.read_text()):
+            decorated[name] = f"{module}:{cls}"
+    assert decorated == dict(registry.CHECKPOINTABLE)
+    for name in registry.CHECKPOINTABLE:
+        cls = registry.import_listed(name)
+        assert checkpoint.REGISTRY[name] is cls and cls._checkpoint_name == name
+    with pytest.raises(KeyError):
+        registry.import_listed("bayesgrasp.cli.__main__")
+
+
+def test_a_listed_name_cannot_be_taken_by_another_class() -> None:
+    import bayesgrasp.planning.posterior  # noqa: F401  (the listed class is registered first)
+
+    with pytest.raises(ValueError, match="listed for bayesgrasp.planning.posterior:GraspModel"):
+        register_checkpointable("GraspModel")(type("GraspModel", (nn.Module,), {}))
+    assert "bayesgrasp.cli.__main__" not in {c.__module__ for c in checkpoint.REGISTRY.values()}
+
+
+def test_checkpoint_imports_no_estimator_module() -> None:
+    # checkpoint <-> embeddings/ensembles/estimators was an import cycle; the registry imports lazily.
+    for module in (checkpoint, sys.modules["bayesgrasp.nre.registry"]):
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        imported |= {f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
+                     for a in n.names}
+        assert not {m for m in imported if re.match(r"bayesgrasp\.nre\.(embeddings|ensembles|estimators)", m)}

@@ -5,6 +5,14 @@
 trained on simulated scenes of the dataset engine; see ``models/README.md`` for
 the commands that reproduce it and ``docs/BENCHMARKS.md (section 4)`` for its
 held-out IoU.
+
+Every shipped model is pinned twice in this module: the sha256 of its ``.pt``
+(``DEFAULT_*_SHA256``) and the checksum of its ``.json`` (``DEFAULT_*_CHECKSUM``,
+:data:`SHIPPED_CHECKSUMS`), which covers the class, the config (planning
+parameters included) and the weights' hash (see
+:func:`bayesgrasp.nre.checkpoint.content_checksum`).  The loaders here refuse a
+file that differs from either pin, and so does
+:func:`bayesgrasp.nre.checkpoint.load` for any checkpoint in this folder.
 """
 
 from __future__ import annotations
@@ -18,13 +26,18 @@ if TYPE_CHECKING:  # the network module imports torch: keep this package light
     from bayesgrasp.planning.posterior import GraspModel
 
 __all__ = [
+    "DEFAULT_GRASP_CHECKSUM",
     "DEFAULT_GRASP_SHA256",
+    "DEFAULT_OCCUPANCY_CHECKSUM",
     "DEFAULT_OCCUPANCY_SHA256",
     "DEFAULT_OCCUPANCY_STEM",
     "MODELS_DIR",
+    "SHIPPED_CHECKSUMS",
     "default_grasp_stem",
     "load_default_grasp_model",
     "load_default_occupancy",
+    "load_grasp_model",
+    "pinned_checksum",
 ]
 
 MODELS_DIR: Path = Path(__file__).resolve().parent
@@ -35,6 +48,8 @@ DEFAULT_OCCUPANCY_SHA256: str = "1394b600fbbd1934afbb969a935471216affd8417e728a6
 """sha256 of ``occupancy_default.pt``, pinned here so that replacing both the
 weights and their JSON (whose own checksum ``nre.checkpoint.load`` verifies) is
 still caught."""
+DEFAULT_OCCUPANCY_CHECKSUM: str = "d0c6e54b87144181a143d830eaa801327226a11a5b8ae3a4406fc8824a254520"
+"""Checksum of ``occupancy_default.json`` (its ``checksum`` field: class, config and weights' sha256)."""
 
 
 def load_default_occupancy() -> ConvOccupancyNetwork:
@@ -47,28 +62,72 @@ def load_default_occupancy() -> ConvOccupancyNetwork:
     Raises:
         FileNotFoundError: the checkpoint files are missing.
         bayesgrasp.nre.checkpoint.CheckpointError: the weights' sha256 differs
-            from :data:`DEFAULT_OCCUPANCY_SHA256` or from the JSON's record.
+            from :data:`DEFAULT_OCCUPANCY_SHA256` or from the JSON's record, or
+            the JSON was edited (its checksum differs from
+            :data:`DEFAULT_OCCUPANCY_CHECKSUM` or from its content).
     """
-    from bayesgrasp.nre.checkpoint import CheckpointError, load, read_metadata
+    from bayesgrasp.nre.checkpoint import CheckpointError, load
     from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
 
     pt = DEFAULT_OCCUPANCY_STEM.with_name(DEFAULT_OCCUPANCY_STEM.name + ".pt")
     if not pt.is_file():
         raise FileNotFoundError(f"the shipped occupancy checkpoint {pt} is missing")
-    digest = hashlib.sha256(pt.read_bytes()).hexdigest()
-    if digest != DEFAULT_OCCUPANCY_SHA256:
-        raise CheckpointError(
-            f"{pt} has sha256 {digest}, bayesgrasp pins {DEFAULT_OCCUPANCY_SHA256} (file corrupted or replaced)"
-        )
-    meta = read_metadata(DEFAULT_OCCUPANCY_STEM)
-    if meta["sha256"] != DEFAULT_OCCUPANCY_SHA256:
-        raise CheckpointError(f"{DEFAULT_OCCUPANCY_STEM}.json records sha256 {meta['sha256']}, "
-                              f"bayesgrasp pins {DEFAULT_OCCUPANCY_SHA256}")
+    _verify_shipped(DEFAULT_OCCUPANCY_STEM, DEFAULT_OCCUPANCY_SHA256, DEFAULT_OCCUPANCY_CHECKSUM)
     net = load(DEFAULT_OCCUPANCY_STEM)
     if not isinstance(net, ConvOccupancyNetwork):
         raise CheckpointError(f"{DEFAULT_OCCUPANCY_STEM}.json describes {type(net).__name__}, "
                               "not a ConvOccupancyNetwork")
     return net.eval()
+
+
+DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
+    4: "36628b8be49cdbf37252e8b682ad8dd2d81f6c205aa583792bb6c4de828e9c99",
+    6: "91abcd8bde8a069f981d8548b7e2cc0f8a8e6ccab107703dfd3d7f6f3fd3ab77",
+}
+"""Checksum of ``grasp{4,6}_default.json`` per DoF: class, config (``max_opening``,
+``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
+weights' sha256, so an edited planning parameter is refused like a changed weight."""
+
+SHIPPED_CHECKSUMS: dict[str, str] = {
+    "grasp4_default": DEFAULT_GRASP_CHECKSUM[4],
+    "grasp6_default": DEFAULT_GRASP_CHECKSUM[6],
+    "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
+    "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
+}
+"""Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
+
+
+def pinned_checksum(json_path: str | Path) -> str | None:
+    """The pinned checksum of ``json_path`` if it is a shipped checkpoint's JSON in :data:`MODELS_DIR`, else None."""
+    path = Path(json_path)
+    if path.suffix == ".json":
+        path = path.with_suffix("")
+    try:
+        in_models_dir = path.resolve().parent == Path(MODELS_DIR).resolve()
+    except OSError:
+        return None
+    return SHIPPED_CHECKSUMS.get(path.name) if in_models_dir else None
+
+
+def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
+    """Check ``stem.pt`` against ``weights_sha256`` and ``stem.json`` against ``checksum``.
+
+    Raises:
+        CheckpointError: either differs (the message names the file), or the
+            JSON's content does not match its own checksum.
+    """
+    from bayesgrasp.nre.checkpoint import CheckpointError, read_metadata
+
+    pt = stem.with_name(stem.name + ".pt")
+    digest = hashlib.sha256(pt.read_bytes()).hexdigest()
+    if digest != weights_sha256:
+        raise CheckpointError(f"{pt} has sha256 {digest}, bayesgrasp pins {weights_sha256} (file corrupted or replaced)")
+    meta = read_metadata(stem)  # verifies the JSON's content against its own checksum
+    if meta["sha256"] != weights_sha256:
+        raise CheckpointError(f"{stem}.json records weights sha256 {meta['sha256']}, bayesgrasp pins {weights_sha256}")
+    if meta["checksum"] != checksum:
+        raise CheckpointError(f"{stem}.json has checksum {meta['checksum']}, bayesgrasp pins {checksum} "
+                              "(its class, config or metadata differ from the shipped file)")
 
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
@@ -92,21 +151,19 @@ def load_default_grasp_model(dof: int = 4) -> GraspModel:
     Raises:
         FileNotFoundError: this build ships no model of that DoF.
         bayesgrasp.nre.checkpoint.CheckpointError: the weights' sha256 differs
-            from :data:`DEFAULT_GRASP_SHA256` or from the JSON's record.
+            from :data:`DEFAULT_GRASP_SHA256` or from the JSON's record, or the
+            JSON was edited (its checksum differs from
+            :data:`DEFAULT_GRASP_CHECKSUM` or from its content, e.g. a changed
+            ``max_opening``).
     """
-    from bayesgrasp.nre.checkpoint import CheckpointError, load, read_metadata
+    from bayesgrasp.nre.checkpoint import CheckpointError, load
     from bayesgrasp.planning.posterior import GraspModel
 
     stem = default_grasp_stem(dof)
     pt = stem.with_name(stem.name + ".pt")
-    if not pt.is_file() or dof not in DEFAULT_GRASP_SHA256:
+    if not pt.is_file() or dof not in DEFAULT_GRASP_SHA256 or dof not in DEFAULT_GRASP_CHECKSUM:
         raise FileNotFoundError(f"no shipped {dof}-DoF grasp model ({pt})")
-    digest = hashlib.sha256(pt.read_bytes()).hexdigest()
-    if digest != DEFAULT_GRASP_SHA256[dof]:
-        raise CheckpointError(f"{pt} has sha256 {digest}, bayesgrasp pins {DEFAULT_GRASP_SHA256[dof]} (file corrupted or replaced)")
-    meta = read_metadata(stem)
-    if meta["sha256"] != digest:
-        raise CheckpointError(f"{stem}.json records sha256 {meta['sha256']}, the weights have {digest}")
+    _verify_shipped(stem, DEFAULT_GRASP_SHA256[dof], DEFAULT_GRASP_CHECKSUM[dof])
     model = load(stem)
     if not isinstance(model, GraspModel):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a GraspModel")
@@ -126,7 +183,9 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     Raises:
         FileNotFoundError: no such checkpoint, or no shipped model of that DoF.
         TypeError: the checkpoint is not a GraspModel.
-        ValueError: the checkpoint's model has another DoF (or its weights were altered).
+        ValueError: the checkpoint's model has another DoF, or it was altered
+            (``CheckpointError``: its weights, or its JSON's class or config
+            such as ``max_opening``, differ from the checksum it records).
     """
     if dof not in (4, 6):
         raise ValueError(f"dof must be 4 or 6, got {dof!r}")
@@ -144,7 +203,7 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     missing = [str(base.with_name(base.name + ext)) for ext in (".pt", ".json") if not base.with_name(base.name + ext).is_file()]
     if missing:
         raise FileNotFoundError(f"{option} {stem}: checkpoint file(s) not found: {', '.join(missing)}")
-    model = load(base)  # verifies the weights against the sha256 its JSON records
+    model = load(base)  # verifies the JSON against its checksum and the weights against its sha256
     if not isinstance(model, GraspModel):
         raise TypeError(f"{option} {stem} holds a {type(model).__name__}, not a GraspModel")
     if int(model.dof) != dof:

@@ -1,0 +1,89 @@
+"""The shipped checkpoints: their JSONs' checksums are pinned, and an edited planning parameter is refused."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from bayesgrasp import models
+from bayesgrasp.nre import checkpoint
+from bayesgrasp.nre.checkpoint import CheckpointError
+
+
+def _copy(name: str, folder: Path) -> Path:
+    for ext in (".pt", ".json"):
+        shutil.copy(models.MODELS_DIR / f"{name}{ext}", folder / f"{name}{ext}")
+    return folder / name
+
+
+def _forge(js: Path, **config: object) -> None:
+    """Edit ``config`` and write a checksum matching the edit (a self-consistent replacement)."""
+    meta = json.loads(js.read_text())
+    meta["config"].update(config)
+    meta = {k: v for k, v in meta.items() if k not in ("checksum", "checksum_parts")}
+    meta["checksum"] = checkpoint.content_checksum(meta)
+    js.write_text(json.dumps(meta, indent=2, sort_keys=True))
+
+
+def test_every_shipped_json_carries_its_pinned_checksum() -> None:
+    shipped = {p.stem for p in models.MODELS_DIR.glob("*.pt")}
+    assert shipped == set(models.SHIPPED_CHECKSUMS)
+    for name, pin in models.SHIPPED_CHECKSUMS.items():
+        meta = checkpoint.read_metadata(models.MODELS_DIR / name)  # verifies its content against its checksum
+        assert meta["format_version"] == checkpoint.FORMAT_VERSION
+        assert meta["checksum"] == pin == models.pinned_checksum(models.MODELS_DIR / f"{name}.json")
+        assert meta["sha256"] == hashlib.sha256((models.MODELS_DIR / f"{name}.pt").read_bytes()).hexdigest()
+    assert models.DEFAULT_GRASP_CHECKSUM == {4: models.SHIPPED_CHECKSUMS["grasp4_default"],
+                                             6: models.SHIPPED_CHECKSUMS["grasp6_default"]}
+    assert models.DEFAULT_OCCUPANCY_CHECKSUM == models.SHIPPED_CHECKSUMS["occupancy_default"]
+    for dof in (4, 6):
+        assert checkpoint.read_metadata(models.default_grasp_stem(dof))["sha256"] == models.DEFAULT_GRASP_SHA256[dof]
+
+
+def test_an_edited_copy_of_a_shipped_grasp_model_is_refused(tmp_path) -> None:
+    # The issue's reproduction: a copy with a 0.5 m opening and a 20 cm fingertip offset.
+    stem = _copy("grasp4_default", tmp_path)
+    js = stem.with_suffix(".json")
+    meta = json.loads(js.read_text())
+    assert (meta["config"]["max_opening"], meta["config"]["fingertip_offset"]) == (0.08, 0.05)
+    meta["config"].update(max_opening=0.5, fingertip_offset=0.2)
+    js.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    with pytest.raises(CheckpointError, match="changed: config.fingertip_offset, config.max_opening") as err:
+        models.load_grasp_model(4, stem)
+    assert str(js) in str(err.value)
+    # An untouched copy loads, with the shipped values.
+    stem = _copy("grasp4_default", tmp_path)
+    assert models.load_grasp_model(4, stem).max_opening == 0.08
+
+
+def test_a_consistently_reforged_shipped_json_fails_the_pin(tmp_path, monkeypatch) -> None:
+    # A JSON edited and re-checksummed (so it passes its own check) is still not the shipped file.
+    stem = _copy("grasp4_default", tmp_path)
+    _forge(stem.with_suffix(".json"), max_opening=0.5)
+    assert checkpoint.load(stem).max_opening == 0.5  # outside the models folder: only its own checksum
+    monkeypatch.setattr(models, "MODELS_DIR", tmp_path)
+    monkeypatch.setattr(models, "default_grasp_stem", lambda dof: tmp_path / f"grasp{dof}_default")
+    with pytest.raises(CheckpointError, match=r"grasp4_default\.json has checksum .*bayesgrasp pins"):
+        models.load_default_grasp_model(4)
+    # checkpoint.load itself holds a checkpoint in the models folder to its pin (e.g. the segmenter's loader)
+    with pytest.raises(CheckpointError, match=r"grasp4_default\.json records checksum .*pins"):
+        checkpoint.load(stem)
+
+
+def test_an_edited_shipped_occupancy_json_is_refused(tmp_path, monkeypatch) -> None:
+    stem = _copy("occupancy_default", tmp_path)
+    monkeypatch.setattr(models, "DEFAULT_OCCUPANCY_STEM", stem)
+    assert not models.load_default_occupancy().training
+    js = stem.with_suffix(".json")
+    meta = json.loads(js.read_text())
+    meta["config"]["high"] = [0.6, 0.6, 0.6]  # same weights, a workspace twice as large
+    js.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"occupancy_default\.json was changed .*changed: config\.high\)"):
+        models.load_default_occupancy()
+    _forge(js, high=[0.6, 0.6, 0.6])
+    with pytest.raises(CheckpointError, match="bayesgrasp pins"):
+        models.load_default_occupancy()
