@@ -4,6 +4,11 @@ Each subcommand lives in its own module ``bayesgrasp.cli.<name>`` exposing
 ``register(subparsers)``, which adds its parser and sets ``func`` (a callable
 taking the parsed ``argparse.Namespace`` and returning an exit code).  Heavy
 imports happen inside ``func`` so ``bayesgrasp --help`` stays fast.
+
+A ``func`` reports bad input by raising (ValueError, TypeError or OSError with
+a message naming the option, file or field); :func:`main` prints it as one
+``bayesgrasp <command>: error: ...`` line on stderr and returns 2.  Output
+paths are checked first, with :mod:`bayesgrasp.cli._common`.
 """
 
 from __future__ import annotations
@@ -39,7 +44,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as err:
+    except (ValueError, TypeError, OSError) as err:
+        # The one place library errors become messages: bad arguments and inputs
+        # (ValueError / TypeError, whose messages name the option, file or field)
+        # and files that cannot be read or written (OSError: FileNotFoundError,
+        # NotADirectoryError, PermissionError, ...) give one line and exit 2.
         print(f"bayesgrasp {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -165,7 +165,8 @@ def run_demo(
         seeds, model provenance and ``files`` (paths written).
 
     Raises:
-        ValueError / TypeError: bad arguments, an empty observation, a model of another DoF.
+        ValueError / TypeError: bad arguments (``out`` an existing file: ``OutputPathError``),
+            an empty observation, a model of another DoF.
         FileNotFoundError: the model checkpoint is missing.
     """
     import numpy as np
@@ -173,6 +174,7 @@ def run_demo(
 
     from bayesgrasp import __version__
     from bayesgrasp.benchmark.rounds import scene_seed
+    from bayesgrasp.cli._common import output_dir
     from bayesgrasp.planning import plan
     from bayesgrasp.planning.observation import Observation
     from bayesgrasp.planning.posterior import GraspModel
@@ -194,6 +196,7 @@ def run_demo(
     for key in ("generator", "n_posterior_samples"):
         if key in options:
             raise ValueError(f"plan_options must not set {key!r} (use plan_seed / n_samples)")
+    output_dir(out, "out")  # before the model and the objects load
     if isinstance(model, GraspModel):
         if int(model.dof) != dof:
             raise ValueError(f"model is a {model.dof}-DoF model but dof is {dof}")
@@ -331,6 +334,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from bayesgrasp.cli._common import output_dir
+
+    output_dir(args.out)
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     if args.samples < 0:

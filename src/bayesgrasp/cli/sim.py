@@ -70,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.save is not None and args.save.suffix.lower() != ".png":
         raise ValueError(f"--save must name a .png file, got {args.save}")
+    if args.save is not None:
+        from bayesgrasp.cli._common import output_file
+
+        output_file(args.save, "--save")
     objects = get_object_set(args.objects)
     t0 = time.perf_counter()
     record = generate_scene(args.scene, args.seed, objects, mode=args.mode, n_objects=args.n_objects)

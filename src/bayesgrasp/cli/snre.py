@@ -75,6 +75,9 @@ def run(args: argparse.Namespace) -> int:
         train_grasp_model,
     )
 
+    from bayesgrasp.cli._common import output_dir
+
+    output_dir(args.out)
     if args.rounds < 1:
         raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     torch.set_num_threads(args.threads)

@@ -42,8 +42,11 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from bayesgrasp.cli._common import output_dir
     from bayesgrasp.experiments.toy import ToyConfig, run_toy
 
+    if args.out is not None:
+        output_dir(args.out)
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)

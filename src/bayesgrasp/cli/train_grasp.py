@@ -61,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
         train_grasp_model,
     )
 
+    from bayesgrasp.cli._common import output_stem
+
+    output_stem(args.out)
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)

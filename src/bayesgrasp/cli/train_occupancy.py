@@ -43,8 +43,10 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from bayesgrasp.cli._common import output_stem
     from bayesgrasp.perception.occupancy_training import EngineOccupancyData, train_occupancy_on_engine
 
+    output_stem(args.out)
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     if args.steps < 1:

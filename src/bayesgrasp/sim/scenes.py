@@ -53,6 +53,10 @@ PACKED_ATTEMPTS = 12
 EVAL_OBJECTS = 5
 
 
+class EmptySceneError(ValueError):
+    """No object of the set could be placed: the scene would be an empty table."""
+
+
 @dataclass(frozen=True)
 class SceneLatents:
     """The scene's random physical parameters (see module docstring)."""
@@ -312,6 +316,11 @@ def generate_scene(
             record, so exactly the recorded poses).  The simulation itself
             always runs in a fresh private world, so the result never depends
             on what ``world`` did before.
+
+    Raises:
+        EmptySceneError: no object is left once the scene settles (every one
+            overlapped or left the workspace: objects too large, or broken
+            geometry), rather than an empty scene a benchmark would count as cleared.
     """
     if kind not in SCENE_KINDS:
         raise ValueError(f"kind must be one of {SCENE_KINDS}, got {kind!r}")
@@ -346,6 +355,14 @@ def generate_scene(
             name, urdf, scale = placed[body]
             pos, quat = w.get_pose(body)
             objects.append(PlacedObject(name, urdf, scale, pos.tolist(), quat.tolist()))
+    if not objects:
+        tried = sorted({f"{name} ({urdf})" for name, urdf, _ in placed.values()})
+        shown = "; ".join(tried[:3]) + (f"; and {len(tried) - 3} more" if len(tried) > 3 else "")
+        raise EmptySceneError(
+            f"{kind} scene seed {seed}: none of the {lat.n_objects} requested objects of set "
+            f"{object_set.name!r} could be placed: all left the workspace or overlapped "
+            f"(objects lost: {shown or 'none'}); check their size, scale and geometry"
+        )
     record = SceneRecord(
         seed=int(seed), kind=kind, mode=mode, object_set=object_set.name,
         n_requested=lat.n_objects, objects=objects,

@@ -103,6 +103,78 @@ def _unit_quat(value: Sequence[float], name: str) -> np.ndarray:
     return q
 
 
+class URDFError(ValueError):
+    """A URDF file that cannot be loaded; the message names the file and what is wrong."""
+
+
+#: URDFs already checked by :func:`check_urdf`: (path, mtime_ns, size) -> None.
+_CHECKED_URDFS: dict[tuple[str, int, int], None] = {}
+#: How many folders up PyBullet looks for a relative mesh path (its UrdfFindMeshFile).
+_MESH_SEARCH_UP = 5
+
+
+def _find_mesh(urdf_dir: Path, filename: str) -> bool:
+    # PyBullet drops package:// / model://, then tries the name beside the URDF
+    # and up to five folders above it, and as given (absolute or from the cwd).
+    for prefix in ("package://", "model://"):
+        if filename.startswith(prefix):
+            filename = filename[len(prefix):]
+    name = Path(filename)
+    if name.is_absolute():
+        return name.is_file()
+    candidates = [urdf_dir.joinpath(*([".."] * up), name) for up in range(_MESH_SEARCH_UP + 1)]
+    candidates += [name, Path(pybullet_data.getDataPath()) / name]
+    return any(c.is_file() for c in candidates)
+
+
+def check_urdf(path: str | os.PathLike[str]) -> Path:
+    """Check that ``path`` is a readable URDF whose mesh files exist; return it as a Path.
+
+    The XML is parsed with :mod:`xml.etree.ElementTree` (so a syntax error is
+    reported with its line and column) and every ``<mesh filename=...>`` is
+    looked up where PyBullet would look.  A file that passed is remembered by
+    (path, modification time, size), so loading it again costs one ``stat``.
+
+    Raises:
+        FileNotFoundError: no file at ``path``, or a mesh it names is missing.
+        URDFError: not well-formed XML, or its root element is not ``<robot>``.
+    """
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"path: no URDF file at {path}")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key in _CHECKED_URDFS:
+        return path
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        from xml.parsers.expat import ErrorString
+
+        line, col = err.position
+        raise URDFError(
+            f"{path} is not a valid URDF: XML {ErrorString(err.code)} at line {line}, column {col + 1}"
+        ) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise URDFError(f"{path} could not be read as a URDF: {err}") from err
+    if root.tag != "robot":
+        raise URDFError(f"{path} is not a URDF: its root element is <{root.tag}>, not <robot>")
+    for link in root.iter("link"):
+        for mesh in link.iter("mesh"):
+            filename = mesh.get("filename")
+            if not filename:
+                raise URDFError(f"{path}: link {link.get('name')!r} has a <mesh> without a filename")
+            if not _find_mesh(path.parent, filename):
+                raise FileNotFoundError(
+                    f"{path}: link {link.get('name')!r} refers to mesh {filename!r}, which does not exist "
+                    f"(looked beside the URDF, in {path.parent / filename})"
+                )
+    _CHECKED_URDFS[key] = None
+    return path
+
+
 class World:
     """One PyBullet simulation in the workspace frame, with its own client.
 
@@ -209,27 +281,33 @@ class World:
 
         ``role`` is ``"object"`` (listed in :attr:`bodies`), ``"gripper"`` or
         ``"fixture"`` (neither listed nor removed by workspace cleaning).
+
+        Raises:
+            FileNotFoundError: no file at ``path``, or a mesh it refers to is missing.
+            URDFError: ``path`` is not a well-formed URDF, or PyBullet fails to load it
+                (the message names the file: :func:`check_urdf`).
         """
         self._check_open()
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"path: no URDF file at {path}")
+        path = check_urdf(path)
         if role not in _ROLES:
             raise ValueError(f"role must be one of {_ROLES}, got {role!r}")
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be finite and > 0, got {scale!r}")
         p = _vec(pos, 3, "pos")
         q = _unit_quat(quat_xyzw, "quat_xyzw")
-        body = pybullet.loadURDF(
-            str(path),
-            p.tolist(),
-            q.tolist(),
-            useFixedBase=bool(fixed),
-            globalScaling=float(scale),
-            physicsClientId=self.client,
-        )
+        try:
+            body = pybullet.loadURDF(
+                str(path),
+                p.tolist(),
+                q.tolist(),
+                useFixedBase=bool(fixed),
+                globalScaling=float(scale),
+                physicsClientId=self.client,
+            )
+        except pybullet.error as err:  # "Cannot load URDF file.", without the file's name
+            raise URDFError(f"{path}: PyBullet could not load this URDF ({err})") from err
         if body < 0:
-            raise ValueError(f"path: PyBullet could not load {path}")
+            raise URDFError(f"{path}: PyBullet could not load this URDF")
         self._roles[int(body)] = role
         return int(body)
 

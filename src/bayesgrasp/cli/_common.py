@@ -1,0 +1,74 @@
+"""Checks shared by the subcommands: output paths refused before any work starts.
+
+Each subcommand calls one of these on its ``--out`` first thing in its
+``func``, so a path that cannot be written (an existing file where a folder is
+wanted, a folder where a file is wanted, a file on the way to either) is
+reported as one ``error:`` line by :func:`bayesgrasp.cli.main` before models
+load or scenes simulate, instead of a traceback after the work is done.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["OutputPathError", "output_dir", "output_file", "output_stem"]
+
+
+class OutputPathError(ValueError):
+    """An output path that cannot be used; the message names the option and the path."""
+
+
+def _check_parents(path: Path, what: str) -> None:
+    # The nearest ancestor that exists must be a folder (mkdir(parents=True) can make the rest).
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputPathError(f"{what} {path}: {parent} is an existing file, not a folder")
+            return
+
+
+def output_dir(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """``path`` as a folder to write into (created later by the caller if missing).
+
+    Args:
+        path: the folder.
+        what: the option's name, for the message (e.g. ``"--out"``).
+
+    Raises:
+        OutputPathError: ``path`` is an existing file, or a file lies on the way to it.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"{what} {path} is an existing file, not a folder: give a folder (created if missing)")
+    _check_parents(path, what)
+    return path
+
+
+def output_file(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """``path`` as a file to (over)write.
+
+    Raises:
+        OutputPathError: ``path`` is an existing folder, or a file lies where its folder should be.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} {path} is an existing folder, not a file: give a file name")
+    _check_parents(path, what)
+    return path
+
+
+def output_stem(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """``path`` as a checkpoint stem (``STEM.pt``, ``STEM.json``, ... are written beside it).
+
+    Raises:
+        OutputPathError: a file lies where the stem's folder should be, or ``STEM.pt`` / ``STEM.json``
+            is an existing folder.
+    """
+    path = Path(path)
+    _check_parents(path, what)
+    for suffix in (".pt", ".json"):
+        target = Path(str(path) + suffix)
+        if target.is_dir():
+            raise OutputPathError(f"{what} {path}: {target} is an existing folder, not a file")
+    return path
