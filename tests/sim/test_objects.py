@@ -136,3 +136,40 @@ def test_bad_folders_and_names(tmp_path):
         obj.get_object_set("ycb")
     with pytest.raises(ValueError, match="scale"):
         obj.ObjectEntry("x", Path("x.urdf"), 0.0)
+
+
+# ---------------------------------------------------------------- standard sets
+from bayesgrasp.sim.objects import STANDARD_SETS, get_object_set, standard_set_available  # noqa: E402
+
+#: Counts from shared/objects/vgn/README.md.
+STANDARD_COUNTS = {"vgn_packed_train": 114, "vgn_packed_test": 16, "vgn_pile_train": 303, "vgn_pile_test": 40,
+                   "vgn_blocks": 5}
+
+
+@pytest.mark.parametrize("name", sorted(STANDARD_SETS))
+def test_standard_sets_load_by_name_at_natural_scale(name):
+    if not standard_set_available(name):
+        pytest.skip(f"{name} is not in the shared folder")
+    s = get_object_set(name)
+    assert s.name == name and len(s) == STANDARD_COUNTS[name]
+    assert {e.scale for e in s} == ({1.67} if name == "vgn_blocks" else {1.0})
+    assert all(e.urdf.is_file() and e.urdf.suffix == ".urdf" for e in s)
+
+
+def test_packed_and_pile_test_sets_are_disjoint_from_their_train_sets():
+    names = ("vgn_packed_train", "vgn_packed_test", "vgn_pile_train", "vgn_pile_test")
+    if not all(standard_set_available(n) for n in names):
+        pytest.skip("standard sets absent")
+    for kind in ("packed", "pile"):
+        train = set(get_object_set(f"vgn_{kind}_train").names)
+        test = set(get_object_set(f"vgn_{kind}_test").names)
+        assert not train & test
+
+
+def test_missing_standard_set_says_where_it_looked(tmp_path, monkeypatch):
+    monkeypatch.setenv("BAYESGRASP_SHARED", str(tmp_path))
+    assert not standard_set_available("vgn_packed_test")
+    with pytest.raises(FileNotFoundError, match="vgn_packed_test.*BAYESGRASP_SHARED"):
+        get_object_set("vgn_packed_test")
+    with pytest.raises(ValueError, match="vgn_pile_test"):
+        get_object_set("vgn_heap_test")

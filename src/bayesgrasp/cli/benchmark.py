@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from bayesgrasp.planning.posterior import GraspModel
 
 #: Planners the CLI knows.
-PLANNERS: tuple[str, ...] = ("vgn", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6")
+PLANNERS: tuple[str, ...] = ("vgn", "vgn-random", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6")
 #: Planners listed but not runnable in this version (name -> why); none at present.
 UNAVAILABLE: dict[str, str] = {}
 
@@ -79,6 +79,11 @@ def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None)
 
         vgn = VGNPlanner()  # deterministic: one instance serves every round
         return lambda seed: vgn
+    if name == "vgn-random":
+        from bayesgrasp.benchmark.vgn import VGNPlanner, load_vgn_weights
+
+        net = load_vgn_weights()
+        return lambda seed: VGNPlanner(net, selection="random", seed=seed)
     if name == "antipodal":
         from bayesgrasp.benchmark.heuristic import AntipodalHeuristicPlanner
 
@@ -107,7 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scene", choices=("packed", "pile"), default="packed", help="scene kind (default packed)")
     p.add_argument("--planner", choices=PLANNERS, required=True,
-                   help="vgn, antipodal (heuristic), uniform (uniform prior sample, 6-DoF), occupancy4 / "
+                   help="vgn (best peak), vgn-random (a random peak >= 0.9, VGN's own rule), antipodal (heuristic), uniform (uniform prior sample, 6-DoF), occupancy4 / "
                    "occupancy6 (occupancy prior sample), map4 / map6 (MAP of the grasp posterior)")
     p.add_argument("--views", choices=("side", "six"), default="side",
                    help="GIGA's single side view (default) or VGN's six views")
@@ -115,7 +120,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed (default 100)")
     p.add_argument("--seeds", default="0-4", help="benchmark seeds, e.g. 0-4 (default) or 0,1")
     p.add_argument("--out", type=Path, required=True, help="output folder (logs, summary.md)")
-    p.add_argument("--objects", default="random_urdfs_test", help="object set (default random_urdfs_test)")
+    p.add_argument("--objects", default=None,
+                   help="object set name or folder (default: the protocol's test set of the scene kind, "
+                        "vgn_packed_test / vgn_pile_test, read from the shared folder)")
     p.add_argument("--n-objects", type=int, default=5, help="objects per round (default 5)")
     p.add_argument("--image-scale", type=float, default=1.0,
                    help="render at this fraction of 640x480 (default 1.0, the protocol)")
@@ -143,7 +150,9 @@ def run(args: argparse.Namespace) -> int:
 
     from bayesgrasp.benchmark.metrics import markdown_table
     from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark
+    from bayesgrasp.cli._common import output_dir
 
+    output_dir(args.out)
     seeds = parse_seeds(args.seeds)
     if args.rounds < 1:
         raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
@@ -167,7 +176,9 @@ def run(args: argparse.Namespace) -> int:
 
 def run_report(args: argparse.Namespace) -> int:
     from bayesgrasp.benchmark.report import write_report
+    from bayesgrasp.cli._common import output_file
 
+    output_file(args.out)
     write_report(args.folders, args.out, title=args.title)
     print(f"wrote {args.out} ({len(args.folders)} folder(s))")
     return 0

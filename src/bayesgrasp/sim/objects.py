@@ -18,6 +18,10 @@ Shipped sets:
 - :func:`blocks`: boxes and cylinders of sizes that fit the hand, written as
   URDFs to the cache deterministically.
 
+The clutter benchmark's standard sets (VGN / GIGA packed and pile, train and
+test: :data:`STANDARD_SETS`, e.g. ``vgn_packed_test``) are third-party data read
+where they lie (the shared folder, :mod:`bayesgrasp._shared`), never shipped.
+
 Meshes (``.obj`` / ``.stl``) in a folder get a URDF generated once, with a
 convex decomposition by ``pybullet.vhacd``, cached under the cache directory
 (``$BAYESGRASP_CACHE`` or ``~/.cache/bayesgrasp``) by content hash.
@@ -130,6 +134,14 @@ class ObjectSet:
         (``{"name": scale}``, names are file stems), multiplied by ``scale``.
         A mesh gets a generated URDF (VHACD collision, uniform density) in
         ``cache`` (default :func:`cache_dir`), keyed by its content hash.
+
+        Raises:
+            FileNotFoundError: ``path`` is not a folder.
+            FileNotFoundError / ValueError: a URDF that is not well-formed or names a
+                missing mesh (:func:`bayesgrasp.sim.world.check_urdf`).
+            ValueError: nothing to load, a bad ``scales.json`` (the message gives
+                the line and column, or the entry), or a bad mesh (:class:`MeshError`,
+                from :func:`mesh_to_urdf`, naming the file).
         """
         root = Path(path)
         if not root.is_dir():
@@ -137,8 +149,19 @@ class ObjectSet:
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be finite and > 0, got {scale!r}")
         scales: dict[str, float] = {}
-        if (root / "scales.json").is_file():
-            scales = {str(k): float(v) for k, v in json.loads((root / "scales.json").read_text()).items()}
+        scales_file = root / "scales.json"
+        if scales_file.is_file():
+            try:
+                raw = json.loads(scales_file.read_text())
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{scales_file}: invalid JSON at line {err.lineno}, column {err.colno}: "
+                                 f"{err.msg}") from err
+            if not isinstance(raw, dict):
+                raise ValueError(f"{scales_file} must hold a JSON object {{name: scale}}, got {type(raw).__name__}")
+            for k, v in raw.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                    raise ValueError(f"{scales_file}: scale of {k!r} must be a number > 0, got {v!r}")
+                scales[str(k)] = float(v)
         urdfs = sorted(root.rglob("*.urdf"))
         # Meshes a URDF refers to are its geometry, not objects of their own.
         referenced = {
@@ -155,7 +178,10 @@ class ObjectSet:
         )
         cache_root = Path(cache) if cache is not None else cache_dir()
         entries = []
+        from bayesgrasp.sim.world import check_urdf
+
         for f in urdfs:
+            check_urdf(f)  # a garbage URDF or a missing mesh is named now, not mid-scene
             entries.append(ObjectEntry(f.stem, f.resolve(), scale * scales.get(f.stem, 1.0)))
         for m in meshes:
             entries.append(
@@ -217,6 +243,44 @@ def _urdf(name: str, inertial: str, visual_geom: str, collision_geom: str, rgba:
     )
 
 
+class MeshError(ValueError):
+    """A mesh file that cannot become an object; the message names the file and what is wrong."""
+
+
+def _check_mesh(mesh_path: Path) -> None:
+    # Read the file as written (trimesh's processing silently drops NaN vertices
+    # and the faces using them, and a bad face index is a bare IndexError).
+    import trimesh
+
+    try:
+        raw = trimesh.load(str(mesh_path), force="mesh", process=False)
+    except IndexError as err:
+        # numpy's "index 8 is out of bounds for axis 0 with size 4": say it in the file's terms.
+        m = re.search(r"index (-?\d+) is out of bounds for axis 0 with size (\d+)", str(err))
+        detail = f"a face uses vertex {int(m[1]) + 1} but only {m[2]} are defined" if m else str(err)
+        raise MeshError(f"mesh_path: {mesh_path} has a face whose vertex index is out of range ({detail})") from err
+    except Exception as err:  # trimesh's loaders raise anything from KeyError to struct.error
+        raise MeshError(f"mesh_path: {mesh_path} could not be read as a mesh ({type(err).__name__}: {err})") from err
+    vertices = np.asarray(getattr(raw, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(getattr(raw, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if len(vertices) == 0:
+        raise MeshError(f"mesh_path: {mesh_path} holds no vertices")
+    bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
+    if bad.size:
+        raise MeshError(
+            f"mesh_path: {mesh_path} has {bad.size} {'vertex' if bad.size == 1 else 'vertices'} with NaN or "
+            "infinite coordinates "
+            f"(first: vertex {bad[0] + 1} of {len(vertices)}, {vertices[bad[0]].tolist()})"
+        )
+    if len(faces) == 0:
+        raise MeshError(f"mesh_path: {mesh_path} holds no faces")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError(
+            f"mesh_path: {mesh_path} has a face whose vertex index is out of range "
+            f"({faces.min()}..{faces.max()} for {len(vertices)} vertices, counted from 0)"
+        )
+
+
 def mesh_to_urdf(mesh_path: str | os.PathLike[str], cache: str | os.PathLike[str] | None = None) -> Path:
     """Generate (once) a URDF for a mesh; return its path in the cache.
 
@@ -224,6 +288,12 @@ def mesh_to_urdf(mesh_path: str | os.PathLike[str], cache: str | os.PathLike[str
     follow from :data:`DENSITY` (from the mesh volume when it is watertight,
     else from its bounding box).  Keyed by the SHA-256 of the mesh bytes, so
     an edited mesh gets a fresh URDF and an unchanged one is never redone.
+
+    Raises:
+        FileNotFoundError: no file at ``mesh_path``.
+        MeshError: the file is not a usable mesh (unreadable, no vertices or
+            faces, NaN / infinite vertices, a face index out of range), or
+            VHACD fails on it; the message names the file.
     """
     import trimesh
 
@@ -236,9 +306,10 @@ def mesh_to_urdf(mesh_path: str | os.PathLike[str], cache: str | os.PathLike[str
     urdf_path = out_dir / f"{mesh_path.stem}.urdf"
     if urdf_path.is_file():
         return urdf_path.resolve()
+    _check_mesh(mesh_path)
     mesh = trimesh.load(str(mesh_path), force="mesh")
-    if len(mesh.vertices) == 0:
-        raise ValueError(f"mesh_path: {mesh_path} holds no vertices")
+    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise MeshError(f"mesh_path: {mesh_path} holds no faces once degenerate ones are removed")
     out_dir.mkdir(parents=True, exist_ok=True)
     visual = out_dir / f"{mesh_path.stem}_visual.obj"
     _atomic_write(visual, mesh.export(file_type="obj").encode())
@@ -248,7 +319,7 @@ def mesh_to_urdf(mesh_path: str | os.PathLike[str], cache: str | os.PathLike[str
         pybullet.vhacd(str(visual), str(tmp_col), str(out_dir / f".vhacd_{os.getpid()}.log"),
                        resolution=100000)
     if not tmp_col.is_file() or tmp_col.stat().st_size == 0:
-        raise ValueError(f"mesh_path: VHACD failed on {mesh_path}")
+        raise MeshError(f"mesh_path: VHACD failed on {mesh_path}")
     os.replace(tmp_col, collision)
     if mesh.is_watertight and mesh.volume > 0:
         mass = DENSITY * float(mesh.volume)
@@ -365,13 +436,60 @@ def block_shape(entry: ObjectEntry) -> tuple:
     raise ValueError(f"entry {entry.name!r} is not a block")
 
 
+#: The clutter benchmark's standard object sets (VGN / GIGA; README in ``shared/objects/vgn``):
+#: name -> (folder under ``objects/vgn`` of the shared folder, base scale).  The meshes are at
+#: natural size; scenes multiply by the protocol's scale law (packed U[0.7, 0.9], pile U[0.8, 1.0]).
+#: VGN scales its primitive blocks by 1.67.
+STANDARD_SETS: dict[str, tuple[str, float]] = {
+    "vgn_packed_train": ("packed/train", 1.0),
+    "vgn_packed_test": ("packed/test", 1.0),
+    "vgn_pile_train": ("pile/train", 1.0),
+    "vgn_pile_test": ("pile/test", 1.0),
+    "vgn_blocks": ("blocks", 1.67),
+}
+
+
+def standard_set_path(name: str) -> Path:
+    """Folder of the standard set ``name`` (:data:`STANDARD_SETS`) in the shared folder (may not exist)."""
+    from bayesgrasp._shared import shared_path
+
+    if name not in STANDARD_SETS:
+        raise ValueError(f"name must be one of {sorted(STANDARD_SETS)}, got {name!r}")
+    return shared_path("objects", "vgn", *STANDARD_SETS[name][0].split("/"))
+
+
+def standard_set_available(name: str) -> bool:
+    """Whether the standard set ``name`` can be read here (its folder holds URDFs)."""
+    folder = standard_set_path(name)
+    return folder.is_dir() and any(folder.glob("*.urdf"))
+
+
+def standard_set(name: str) -> ObjectSet:
+    """The standard object set ``name`` (:data:`STANDARD_SETS`), read where it lies.
+
+    Raises:
+        FileNotFoundError: the shared folder does not hold it (set ``$BAYESGRASP_SHARED``).
+    """
+    folder = standard_set_path(name)
+    if not standard_set_available(name):
+        raise FileNotFoundError(
+            f"the standard object set {name!r} is not at {folder}: point $BAYESGRASP_SHARED at the folder "
+            "holding objects/vgn (the VGN / GIGA benchmark objects), or use a shipped set such as "
+            "'random_urdfs_test'"
+        )
+    return ObjectSet.from_folder(folder, scale=STANDARD_SETS[name][1], name=name)
+
+
 def get_object_set(spec: str | os.PathLike[str]) -> ObjectSet:
-    """Resolve a name (``random_urdfs_train``, ``random_urdfs_test``, ``blocks``) or a folder."""
+    """Resolve a name (``random_urdfs_train``, ``random_urdfs_test``, ``blocks``, a standard set of
+    :data:`STANDARD_SETS` such as ``vgn_packed_test``) or a folder."""
     named = {"random_urdfs_train": random_urdfs_train, "random_urdfs_test": random_urdfs_test, "blocks": blocks}
     if isinstance(spec, str) and spec in named:
         return named[spec]()
+    if isinstance(spec, str) and spec in STANDARD_SETS:
+        return standard_set(spec)
     if Path(spec).is_dir():
         return ObjectSet.from_folder(spec)
     raise ValueError(
-        f"objects must be one of {sorted(named)} or an existing folder, got {str(spec)!r}"
+        f"objects must be one of {sorted(named) + sorted(STANDARD_SETS)} or an existing folder, got {str(spec)!r}"
     )
