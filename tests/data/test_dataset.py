@@ -107,3 +107,30 @@ def test_balanced_sampler_drives_a_dataloader(folder) -> None:
     got = [b["scene_index"].shape for b in loader]
     assert got == [torch.Size([4])] * 3
     assert json.loads((folder / "manifest.json").read_text())["summary"]["grasps"] == 15
+
+
+def _add_record(out, source: str, name: str, seeds: list[int]) -> None:
+    """Copy shard ``source`` to ``name`` and list it in the manifest as covering ``seeds``."""
+    shutil.copyfile(out / source, out / name)
+    m = json.loads((out / "manifest.json").read_text())
+    rec = dict(m["shards"][source], name=name, seeds=seeds)
+    m["shards"][name] = rec
+    (out / "manifest.json").write_text(json.dumps(m))
+
+
+def test_a_folder_listing_two_shards_for_one_seed_is_refused(folder, tmp_path) -> None:
+    # What growing a folder with a short last shard used to leave: shard 7-9 beside a shard 8-10.
+    out = tmp_path / "overlap"
+    shutil.copytree(folder, out)
+    _add_record(out, shard_name(9, 10), shard_name(8, 10), [8, 10])
+    with pytest.raises(ValueError, match=rf"{shard_name(7, 9)}.*{shard_name(8, 10)}.*seed 8"):
+        GraspDataset(out)
+
+
+def test_shards_whose_contents_repeat_a_seed_are_refused(folder, tmp_path) -> None:
+    # The manifest's ranges look disjoint, but the copied shard holds scene seed 9 again.
+    out = tmp_path / "dup"
+    shutil.copytree(folder, out)
+    _add_record(out, shard_name(9, 10), shard_name(11, 12), [11, 12])
+    with pytest.raises(ValueError, match=rf"scene seed 9.*{shard_name(9, 10)}.*{shard_name(11, 12)}"):
+        GraspDataset(out)

@@ -13,6 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
+from bayesgrasp.data.dataset import GraspDataset
 from bayesgrasp.data.generation import load_config, shard_name
 from bayesgrasp.data.parallel import plan_shards, run_generation
 from bayesgrasp.data.storage import Manifest, read_shard
@@ -123,6 +124,70 @@ def test_growing_a_dataset_adds_only_new_shards(cfg, reference, tmp_path) -> Non
     shutil.copytree(reference, out)
     summary = run_generation(cfg, out, **{**RUN, "n_scenes": 4})
     assert summary.shards_skipped == 3 and summary.shards_generated == 1 and summary.scenes == 4
+
+
+GROW = {"grasps_per_scene": 4, "shard_size": 4, "seed_offset": 10}
+
+
+def _ranges(folder: Path) -> list[list[int]]:
+    return sorted(r["seeds"] for r in json.loads((folder / "manifest.json").read_text())["shards"].values())
+
+
+def test_growing_past_a_short_last_shard_adds_only_the_missing_seeds(cfg, tmp_path) -> None:
+    out = tmp_path / "grow"
+    run_generation(cfg, out, n_scenes=2, **GROW)  # one short shard: seeds 10, 11
+    grown = run_generation(cfg, out, n_scenes=6, **GROW)
+    assert grown.scenes == 6 and grown.generated_scenes == 4 and grown.grasps == 24
+    assert grown.shards_generated == 2 and grown.shards_skipped == 1 and grown.shards_total == 3
+    # New shards hold only seeds 12..15, cut on the shard grid (10, 14, 18, ...).
+    assert _ranges(out) == [[10, 12], [12, 14], [14, 16]]
+    assert sorted(p.name for p in out.glob("*.h5")) == [shard_name(10, 12), shard_name(12, 14), shard_name(14, 16)]
+    ds = GraspDataset(out)
+    assert ds.scene_seeds.tolist() == list(range(10, 16))
+    # Scene for scene the same data as a dataset made at full size in one run (other shard cuts).
+    fresh_dir = tmp_path / "fresh"
+    run_generation(cfg, fresh_dir, n_scenes=6, **GROW)
+    assert _ranges(fresh_dir) == [[10, 14], [14, 16]]
+    fresh = GraspDataset(fresh_dir)
+    assert fresh.scene_seeds.tolist() == ds.scene_seeds.tolist()
+    assert sorted(fresh.grasp_arrays) == sorted(ds.grasp_arrays)
+    for k, v in fresh.grasp_arrays.items():
+        np.testing.assert_array_equal(ds.grasp_arrays[k], v, err_msg=k)
+    for i in range(len(ds)):
+        a, b = ds.observation(i), fresh.observation(i)
+        assert sorted(a) == sorted(b)
+        for k in a:
+            assert bool((a[k] == b[k]).all()), (i, k)
+    # Growing again, and re-running the grown size, stay consistent.
+    again = run_generation(cfg, out, n_scenes=6, **GROW)
+    assert again.shards_generated == 0 and again.scenes == 6
+
+
+def test_shrinking_is_refused_and_changes_nothing(cfg, tmp_path) -> None:
+    out = tmp_path / "shrink"
+    run_generation(cfg, out, n_scenes=3, **GROW)  # one shard: seeds 10..12
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(ValueError, match=r"holds 3 scenes \(seeds 10\.\.12\).*n_scenes=2.*n_scenes >= 3"):
+        run_generation(cfg, out, n_scenes=2, **GROW)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_debris_of_interrupted_runs_is_cleared(cfg, tmp_path) -> None:
+    out = tmp_path / "debris"
+    run_generation(cfg, out, n_scenes=2, **GROW)
+    # A killed writer's temporary files, and a shard that landed unlisted and overlaps the dataset.
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (out / f"{shard_name(10, 14)}.{dead.pid}.deadbeef.tmp").write_bytes(b"half")
+    (out / "manifest.json.tmp").write_text("{")  # the fixed name of older versions
+    live = out / f"manifest.json.{os.getpid()}.cafe.tmp"  # a live writer's (here: this process) is kept
+    live.write_text("{")
+    shutil.copyfile(out / shard_name(10, 12), out / shard_name(10, 14))
+    summary = run_generation(cfg, out, n_scenes=4, **GROW)
+    assert summary.removed == [shard_name(10, 14)]
+    assert [p.name for p in out.glob("*.tmp")] == [live.name]
+    assert sorted(p.name for p in out.glob("*.h5")) == [shard_name(10, 12), shard_name(12, 14)]
+    assert GraspDataset(out).scene_seeds.tolist() == [10, 11, 12, 13]
 
 
 def test_ray_backend_writes_the_same_shards(reference, tmp_path) -> None:

@@ -98,3 +98,35 @@ def test_manifest_resume_rules(tmp_path):
 def test_object_arrays_must_hold_strings(tmp_path):
     with pytest.raises(TypeError, match="strings"):
         write_shard(tmp_path / "s.h5", {"bad": np.array([1, "a"], dtype=object)})
+
+
+def test_a_manifest_listing_overlapping_shards_is_refused(tmp_path):
+    cfg = {"scene": "packed", "grasps_per_scene": 10}
+    Manifest.load_or_create(tmp_path, cfg).save(tmp_path)
+    raw = json.loads((tmp_path / "manifest.json").read_text())
+    raw["shards"] = {n: {"name": n, "checksum": "x", "seeds": s, "counts": {"scenes": s[1] - s[0]}}
+                     for n, s in (("shard-a.h5", [0, 4]), ("shard-b.h5", [0, 8]), ("shard-c.h5", [8, 9]))}
+    (tmp_path / "manifest.json").write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match=r"shard-a\.h5.*shard-b\.h5.*seeds 0\.\.3"):
+        Manifest.load_or_create(tmp_path, cfg)
+    # Adding an overlapping record to a manifest in memory is refused the same way.
+    m = Manifest(config=cfg)
+    m.add(ShardRecord(name="shard-a.h5", checksum="x", seeds=[0, 4]))
+    m.add(ShardRecord(name="shard-a.h5", checksum="y", seeds=[0, 4]))  # replacing a record is fine
+    with pytest.raises(ValueError, match=r"shard-a\.h5.*shard-d\.h5"):
+        m.add(ShardRecord(name="shard-d.h5", checksum="z", seeds=[3, 5]))
+
+
+def test_temporary_files_of_another_writer_are_never_touched(tmp_path):
+    # Fixed temporary names made two writers clobber (and then fail to rename) each other's files.
+    other_shard_tmp = tmp_path / "s.h5.tmp"
+    other_manifest_tmp = tmp_path / "manifest.json.tmp"
+    other_shard_tmp.write_bytes(b"another writer's half-written shard")
+    other_manifest_tmp.write_text("another writer's manifest")
+    write_shard(tmp_path / "s.h5", _arrays())
+    Manifest(config={"a": 1}).save(tmp_path)
+    assert other_shard_tmp.read_bytes() == b"another writer's half-written shard"
+    assert other_manifest_tmp.read_text() == "another writer's manifest"
+    assert read_shard(tmp_path / "s.h5").arrays["h"].shape == (500, 7)
+    assert json.loads((tmp_path / "manifest.json").read_text())["config"] == {"a": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json", "manifest.json.tmp", "s.h5", "s.h5.tmp"]

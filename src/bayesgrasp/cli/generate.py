@@ -2,7 +2,10 @@
 
 Re-running the same command resumes: finished shards are verified and
 skipped, missing or damaged ones regenerated, with the same bytes an
-uninterrupted run would have written.
+uninterrupted run would have written.  Re-running with more ``--scenes``
+grows the dataset (only the missing seeds are generated); fewer is refused
+(a dataset is never shrunk).  One run per ``--out`` folder at a time: a
+second is refused, naming the PID of the run holding the folder.
 """
 
 from __future__ import annotations
@@ -24,8 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", required=True,
                    help="shipped configuration (single_depth, single_tsdf, packed_depth, occupancy) "
                    "or a JSON file")
-    p.add_argument("--out", type=Path, required=True, help="dataset folder (created; resumed if present)")
-    p.add_argument("--scenes", type=int, required=True, help="number of scenes N")
+    p.add_argument("--out", type=Path, required=True,
+                   help="dataset folder (created; resumed or grown if present; one run at a time)")
+    p.add_argument("--scenes", type=int, required=True,
+                   help="number of scenes N (more than the folder holds grows it; fewer is refused)")
     p.add_argument("--grasps-per-scene", type=int, required=True, help="grasps labelled per scene M")
     p.add_argument("--workers", type=int, default=1, help="local worker processes K (default 1)")
     p.add_argument("--seed-offset", type=int, default=0, help="first scene seed S (default 0)")
@@ -40,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from bayesgrasp.data.generation import load_config
+    from bayesgrasp.data.lock import FolderLockedError
     from bayesgrasp.data.parallel import run_generation
 
     cfg = load_config(args.config)
@@ -55,12 +61,23 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix(grasps=seen["grasps"], pos=seen["positives"], grasps_s=f"{rate:.1f}")
         bar.update(result.counts["scenes"])
 
-    summary = run_generation(
-        cfg, args.out, n_scenes=args.scenes, grasps_per_scene=args.grasps_per_scene, workers=args.workers,
-        seed_offset=args.seed_offset, shard_size=args.shard_size, backend=args.backend, address=args.address,
-        progress=progress,
-    )
-    bar.close()
+    try:
+        summary = run_generation(
+            cfg, args.out, n_scenes=args.scenes, grasps_per_scene=args.grasps_per_scene, workers=args.workers,
+            seed_offset=args.seed_offset, shard_size=args.shard_size, backend=args.backend, address=args.address,
+            progress=progress,
+        )
+    except FolderLockedError as err:  # a RuntimeError: the folder is busy, not a bad argument
+        print(f"bayesgrasp generate: error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        bar.close()
+    if summary.stale_lock is not None:
+        print(f"took over the stale lock of PID {summary.stale_lock['pid']} on {summary.stale_lock['host']} "
+              "(that run is gone)")
+    if summary.removed:
+        print(f"removed {len(summary.removed)} unlisted shard file(s) left by an interrupted run: "
+              + ", ".join(summary.removed))
     rate = summary.positive_rate
     print(f"dataset {summary.folder}: {summary.shards_total} shards "
           f"({summary.shards_generated} generated, {summary.shards_skipped} already complete"

@@ -3,7 +3,8 @@
 - :mod:`~bayesgrasp.data.storage`: crash-safe HDF5 shards and the manifest;
 - :mod:`~bayesgrasp.data.proposals`: grasp proposals with exact densities;
 - :mod:`~bayesgrasp.data.generation`: scene -> observation -> labelled grasps, per shard;
-- :mod:`~bayesgrasp.data.parallel`: resumable runs, local processes or Ray;
+- :mod:`~bayesgrasp.data.parallel`: resumable, growable runs, local processes or Ray;
+- :mod:`~bayesgrasp.data.lock`: one writing run per dataset folder;
 - :mod:`~bayesgrasp.data.dataset`: PyTorch datasets and a balanced sampler.
 
 Simulation modules are imported lazily (inside the functions that need them).
@@ -22,7 +23,8 @@ from bayesgrasp.data.generation import (
     shard_name,
     write_generated_shard,
 )
-from bayesgrasp.data.parallel import BACKENDS, GenerationSummary, plan_shards, run_generation
+from bayesgrasp.data.lock import FolderLock, FolderLockedError
+from bayesgrasp.data.parallel import BACKENDS, GenerationSummary, plan_missing, plan_shards, run_generation
 from bayesgrasp.data.proposals import (
     GraspBatch,
     MixtureProposal,
@@ -39,16 +41,18 @@ from bayesgrasp.data.storage import (
     CorruptShardError,
     Manifest,
     ShardRecord,
+    check_disjoint_shards,
     read_shard,
     verify_shard,
     write_shard,
 )
 
 __all__ = [
-    "BACKENDS", "SHIPPED_CONFIGS", "BalancedBatchSampler", "CorruptShardError", "GenerationSummary",
+    "BACKENDS", "SHIPPED_CONFIGS", "BalancedBatchSampler", "CorruptShardError", "FolderLock",
+    "FolderLockedError", "GenerationSummary",
     "GraspBatch", "GraspDataset", "GraspView", "Manifest", "MixtureProposal", "PosteriorProposal",
     "PriorProposal", "Proposal", "ProposalContext", "ShardRecord", "ShardResult", "SurfaceNormalProposal",
     "TopDownProposal", "build_proposal", "derive_seed", "generate_scene_data", "generate_shard",
-    "load_config", "occupancy_labels", "plan_shards", "read_shard", "reason_names", "run_generation",
-    "shard_name", "uniform_prior", "verify_shard", "write_generated_shard", "write_shard",
+    "load_config", "occupancy_labels", "plan_missing", "plan_shards", "read_shard", "reason_names", "run_generation",
+    "shard_name", "uniform_prior", "verify_shard", "check_disjoint_shards", "write_generated_shard", "write_shard",
 ]

@@ -3,7 +3,9 @@
 :class:`GraspDataset` opens a dataset folder through its manifest and
 verifies every listed shard against its checksum on open (a corrupt or
 truncated shard raises :class:`~bayesgrasp.data.storage.CorruptShardError`,
-never reads silently).  Grasp arrays are kept in memory (they are small);
+never reads silently) and refuses a folder holding a scene twice (two listed
+shards covering one seed, or shards whose contents repeat a seed: ``ValueError``
+naming the shards), so a damaged folder is caught, not trained on.  Grasp arrays are kept in memory (they are small);
 observations (depth images, TSDFs, occupancy samples) are read from the shard
 when a scene is asked for.
 """
@@ -20,7 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from bayesgrasp.data.storage import CorruptShardError, Manifest, read_shard
+from bayesgrasp.data.storage import CorruptShardError, Manifest, ShardRecord, check_disjoint_shards, read_shard
 from bayesgrasp.rng import torch_generator
 
 __all__ = ["GraspDataset", "GraspView", "BalancedBatchSampler", "GRASP_KEYS", "OBSERVATION_KEYS"]
@@ -38,12 +40,28 @@ def _tensor(a: np.ndarray) -> Any:
     return torch.from_numpy(np.ascontiguousarray(a))
 
 
+def _check_unique_seeds(seeds: np.ndarray, shard_of_scene: list[Path], folder: Path) -> None:
+    """Raise ``ValueError`` if a scene seed occurs twice (naming the seed and the shards holding it)."""
+    uniq, counts = np.unique(seeds, return_counts=True)
+    if len(uniq) == len(seeds):
+        return
+    dup = int(uniq[counts > 1][0])
+    where = sorted({shard_of_scene[i].name for i in np.nonzero(seeds == dup)[0]})
+    raise ValueError(f"{folder}: scene seed {dup} is held by more than one scene ({', '.join(where)}); "
+                     "a dataset folder must hold each scene once: regenerate it into a new folder")
+
+
 class GraspDataset(Dataset):
     """Scenes of a dataset folder: ``ds[i]`` is scene i's observation and its grasps.
 
     Args:
         folder: a folder written by :func:`~bayesgrasp.data.parallel.run_generation`.
         verify: check every shard's checksums on open (default True).
+
+    Raises:
+        FileNotFoundError: no manifest in ``folder``.
+        ValueError: no finished shards, or a scene seed held by two shards.
+        CorruptShardError: a shard fails verification.
 
     Item ``i`` (scenes in seed order) is a dict: ``scene_seed`` (int),
     ``scene`` (the SceneRecord JSON, parsed), the observation tensors present
@@ -65,6 +83,7 @@ class GraspDataset(Dataset):
         records = sorted(raw["shards"].values(), key=lambda r: r["seeds"][0])
         if not records:
             raise ValueError(f"{self.folder} holds no finished shards")
+        check_disjoint_shards([ShardRecord(**r) for r in records], path)
         self.shards: list[Path] = []
         self._scene_loc: list[tuple[int, int]] = []  # (shard index, row in shard)
         grasp_parts: dict[str, list[np.ndarray]] = {}
@@ -88,6 +107,7 @@ class GraspDataset(Dataset):
                     grasp_parts.setdefault(key, []).append(v)
             offset += n_scenes
         self.scene_seeds = np.asarray(seeds, np.int64)
+        _check_unique_seeds(self.scene_seeds, [self.shards[k] for k, _ in self._scene_loc], self.folder)
         self._scene_json = scenes_json
         self.grasp_arrays: dict[str, np.ndarray] = {k: np.concatenate(v) for k, v in grasp_parts.items()}
         self.dof = 4 if "angle" in self.grasp_arrays else 6

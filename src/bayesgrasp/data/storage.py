@@ -18,7 +18,13 @@ detected (``CorruptShardError``) and never silently read.
 
 A ``Manifest`` (manifest.json beside the shards, also written atomically)
 records the configuration, the package version and every finished shard with
-its checksum; ``Manifest.finished(name)`` is how a resumed run skips work.
+its checksum and seed range; ``Manifest.finished(name)`` is how a resumed run
+skips work.  No two listed shards may cover one scene seed: loading or adding
+to a manifest that breaks this raises ``ValueError`` naming the shards.
+
+Temporary files are named ``<final name>.<pid>.<random>.tmp``
+(:func:`unique_tmp_path`), so writers never clobber each other's unfinished
+files; one *run* per folder is still the rule (:mod:`bayesgrasp.data.lock`).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import secrets
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -60,6 +67,16 @@ def array_checksum(a: np.ndarray) -> str:
     return h.hexdigest()
 
 
+#: Suffix of every temporary file this module writes (``<name>.<pid>.<hex>.tmp``).
+TMP_SUFFIX = ".tmp"
+
+
+def unique_tmp_path(path: str | Path) -> Path:
+    """A temporary name beside ``path`` that no other writer uses: ``<name>.<pid>.<8 hex>.tmp``."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.{os.getpid()}.{secrets.token_hex(4)}{TMP_SUFFIX}")
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -88,30 +105,34 @@ def write_shard(path: str | Path, arrays: Mapping[str, Any], meta: Mapping[str, 
                 *, compression: str | None = "gzip") -> str:
     """Write ``arrays`` to ``path`` atomically; return the shard's checksum.
 
-    The file is written as ``<path>.tmp``, flushed and fsynced, then renamed.
-    A crash at any moment leaves either no shard or a complete one.
+    The file is written under a temporary name of its own (:func:`unique_tmp_path`),
+    flushed and fsynced, then renamed.  A crash at any moment leaves either no
+    shard or a complete one (plus, after a kill, a ``*.tmp`` file); writers never
+    touch each other's temporary files.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    if tmp.exists():
-        tmp.unlink()
+    tmp = unique_tmp_path(path)
     stored = {k: _as_storable(k, v) for k, v in arrays.items()}
     checksums = {k: array_checksum(v) for k, v in stored.items()}
-    with h5py.File(tmp, "w") as f:
-        for k, a in stored.items():
-            if a.dtype.kind == "O":
-                f.create_dataset(k, data=a, dtype=h5py.string_dtype("utf-8"))
-            else:
-                kw = {"compression": compression} if (compression and a.size > 1024) else {}
-                f.create_dataset(k, data=a, **kw)
-        f.attrs["bayesgrasp_shard"] = SHARD_FORMAT
-        f.attrs["checksums"] = json.dumps(checksums, sort_keys=True)
-        f.attrs["meta"] = json.dumps(dict(meta or {}), sort_keys=True, default=_json_default)
-        f.flush()
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            for k, a in stored.items():
+                if a.dtype.kind == "O":
+                    f.create_dataset(k, data=a, dtype=h5py.string_dtype("utf-8"))
+                else:
+                    kw = {"compression": compression} if (compression and a.size > 1024) else {}
+                    f.create_dataset(k, data=a, **kw)
+            f.attrs["bayesgrasp_shard"] = SHARD_FORMAT
+            f.attrs["checksums"] = json.dumps(checksums, sort_keys=True)
+            f.attrs["meta"] = json.dumps(dict(meta or {}), sort_keys=True, default=_json_default)
+            f.flush()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     _fsync_dir(path.parent)
     return shard_checksum(checksums)
 
@@ -198,6 +219,50 @@ class ShardRecord:
     finished_at: float = 0.0
 
 
+def _seed_span(first: int, stop: int) -> str:
+    return f"seed {first}" if stop - first == 1 else f"seeds {first}..{stop - 1}"
+
+
+def overlapping_shards(records: Iterable[ShardRecord]) -> list[tuple[ShardRecord, ShardRecord]]:
+    """Pairs of records whose seed ranges ``[first, stop)`` share a seed (each overlap reported once,
+    against the earlier-starting record reaching furthest), in seed order."""
+    pairs: list[tuple[ShardRecord, ShardRecord]] = []
+    reach: ShardRecord | None = None
+    for rec in sorted(records, key=lambda r: (int(r.seeds[0]), int(r.seeds[1]), r.name)):
+        if reach is not None and int(rec.seeds[0]) < int(reach.seeds[1]):
+            pairs.append((reach, rec))
+        if reach is None or int(rec.seeds[1]) > int(reach.seeds[1]):
+            reach = rec
+    return pairs
+
+
+def check_disjoint_shards(records: Iterable[ShardRecord], where: str | Path) -> None:
+    """Raise ``ValueError`` if two of ``records`` cover one scene seed (naming both and the seeds).
+
+    Args:
+        records: shard records (``seeds`` = ``[first, stop]``).
+        where: the folder or manifest the records come from (for the message).
+    """
+    records = list(records)
+    for rec in records:
+        seeds = rec.seeds
+        if (not isinstance(seeds, (list, tuple)) or len(seeds) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) for v in seeds)
+                or not 0 <= seeds[0] < seeds[1]):
+            raise ValueError(f"{where}: shard {rec.name} has seed range {seeds!r}, "
+                             "expected [first, stop] with 0 <= first < stop")
+    pairs = overlapping_shards(records)
+    if pairs:
+        a, b = pairs[0]
+        lo, hi = max(a.seeds[0], b.seeds[0]), min(a.seeds[1], b.seeds[1])
+        more = f" (and {len(pairs) - 1} more overlap(s))" if len(pairs) > 1 else ""
+        raise ValueError(
+            f"{where}: shards {a.name} ({_seed_span(*a.seeds)}) and {b.name} ({_seed_span(*b.seeds)}) "
+            f"both cover scene {_seed_span(lo, hi)}{more}; a dataset folder must hold each scene once "
+            "(older bayesgrasp versions made such folders when growing a dataset): remove one of the "
+            "overlapping shards from manifest.json and the folder, or regenerate into a new folder")
+
+
 @dataclass
 class Manifest:
     """manifest.json: configuration, version and the finished shards of a dataset folder."""
@@ -217,7 +282,8 @@ class Manifest:
 
         Raises:
             ValueError: the folder holds a dataset made with a different configuration
-                (resuming it would mix two datasets).
+                (resuming it would mix two datasets), or its manifest lists two shards
+                covering one scene seed.
         """
         folder = Path(folder)
         path = folder / cls.FILENAME
@@ -233,6 +299,7 @@ class Manifest:
             raise ValueError(f"{folder} holds a dataset with another configuration "
                              f"(differs in: {', '.join(diff)}); use a new --out folder")
         shards = {k: ShardRecord(**v) for k, v in raw["shards"].items()}
+        check_disjoint_shards(shards.values(), path)
         return cls(config=raw["config"], shards=shards, version=raw["version"], format=raw["format"],
                    summary=raw.get("summary", {}))
 
@@ -244,20 +311,35 @@ class Manifest:
         return verify_shard(Path(folder) / name, rec.checksum) if verify else (Path(folder) / name).exists()
 
     def add(self, record: ShardRecord) -> None:
+        """List a finished shard (replacing a record of the same name).
+
+        Raises:
+            ValueError: the record's seeds overlap another listed shard's.
+        """
+        check_disjoint_shards([record], self.FILENAME)  # a valid range
+        first, stop = record.seeds
+        for other in self.shards.values():  # linear: a run adds many records
+            if other.name != record.name and first < other.seeds[1] and other.seeds[0] < stop:
+                check_disjoint_shards([other, record], self.FILENAME)  # raises, naming both
         record.finished_at = record.finished_at or time.time()
         self.shards[record.name] = record
 
     def save(self, folder: str | Path) -> Path:
+        """Write manifest.json atomically (under a temporary name of its own, then renamed)."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / self.FILENAME
-        tmp = path.with_name(path.name + ".tmp")
+        tmp = unique_tmp_path(path)
         data = {"format": self.format, "version": self.version, "config": self.config,
                 "shards": {k: asdict(v) for k, v in sorted(self.shards.items())}, "summary": self.summary}
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         _fsync_dir(folder)
         return path
 
