@@ -65,8 +65,9 @@ def planning_observation(observation: Observation) -> PlanningObservation:
     d = observation.depths
     seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
     if not seen.any():
-        raise EmptyObservationError("every depth view is empty: nothing to plan on")
-    return PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen])
+        raise EmptyObservationError("nothing to grasp: every depth view is empty", reason="no_depth")
+    return PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen],
+                               estimate_table=observation.estimate_table)
 
 
 class MAPPlanner:
@@ -83,8 +84,10 @@ class MAPPlanner:
             ``n_success_samples``, ``n_posterior_samples``, ...); default ``plan``'s
             1000 / 10 / 50 (the seed's recipe: ``n_prior=1800, k=20, steps=100``).
 
-    Calling it on an observation with nothing above the table, or one whose
-    occupancy is (almost) zero everywhere so that the prior cannot be sampled,
+    Calling it on an observation with nothing to grasp (no object above the table,
+    or an occupancy (almost) zero everywhere so that the prior cannot be sampled:
+    :func:`~bayesgrasp.planning.planner.plan` raises
+    :class:`~bayesgrasp.planning.observation.EmptyObservationError` for both)
     returns no grasp (the round ends with ``no_grasp``).
     """
 
@@ -144,11 +147,7 @@ class MAPPlanner:
         try:
             result = self.plan(observation)
         except EmptyObservationError:
-            return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
-        except RuntimeError as err:
-            # The prior's rejection sampler gave up: the network sees (almost) no matter to grasp.
-            if "rejection sampling" not in str(err):
-                raise
+            # Nothing to grasp (no object above the table, or no occupancy for the prior: plan() types both).
             return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
         self.last_plan = result
         kept = [g for g in result.grasps if math.isfinite(g.log_posterior)]

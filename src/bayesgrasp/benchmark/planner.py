@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from bayesgrasp.perception.depth import depth_to_points
-from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, TABLE_HEIGHT, crop_box, estimate_normals
+from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, TABLE_HEIGHT, estimate_normals
+from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
 from bayesgrasp.perception.tsdf import TSDFVolume
 
 __all__ = [
@@ -217,7 +218,12 @@ class Observation:
     """What a planner sees: fused depth views of the scene (world = workspace frame).
 
     Planners take the representation they need; each is computed once and cached
-    (the TSDF for VGN, the cropped point cloud with normals for the heuristic).
+    (the TSDF for VGN, from the raw depth; the cropped point cloud with normals for
+    the heuristic). The point cloud takes the table from the observation
+    (:func:`bayesgrasp.perception.table.table_points`: per view a fitted table
+    plane and the depth-scale factor ``k`` of dex noise, divided out; the factors
+    land in ``metadata["table_scale"]``), and :meth:`is_empty` is the planning
+    observation's decision (:func:`bayesgrasp.perception.table.detect_in_views`).
 
     Attributes:
         depths: ``(V, H, W)`` float32 z-depth in metres, NaN where missing.
@@ -226,6 +232,10 @@ class Observation:
         table_height: table top z (m).
         truth: privileged simulator state (e.g. ``{"world": World, "gripper": Gripper}``)
             for scripted oracle planners in tests; real planners must ignore it.
+        estimate_table: fit each view's table and correct its depth scale (default);
+            False uses the known ``table_height`` as is.
+        metadata: provenance; the point cloud adds ``"table_scale"`` (V factors) and
+            ``"table"`` (per-view fit summaries).
     """
 
     depths: np.ndarray
@@ -233,8 +243,11 @@ class Observation:
     T_world_cameras: np.ndarray
     table_height: float = TABLE_HEIGHT
     truth: dict = field(default_factory=dict, repr=False)
+    estimate_table: bool = True
+    metadata: dict = field(default_factory=dict)
     _tsdf: TSDFVolume | None = field(default=None, init=False, repr=False)
     _cloud: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
+    _views: tuple[list[np.ndarray], list[TableEstimate]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depths, dtype=np.float32)
@@ -273,35 +286,60 @@ class Observation:
         d = self.depths.reshape(self.n_views, -1)
         return (np.isfinite(d) & (d > 0)).any(axis=1)
 
+    def table_views(self) -> tuple[list[np.ndarray], list[TableEstimate]]:
+        """Per view with depth: ``(N_i, 3)`` points above the table (cropped) and the view's table (cached).
+
+        Records ``metadata["table_scale"]`` and ``metadata["table"]`` (views without depth are skipped).
+        """
+        if self._views is None:
+            seen = self._views_with_depth()
+            parts, tables = [], []
+            for d, T in zip(self.depths[seen], self.T_world_cameras[seen]):
+                p, table = table_points(d, self.K, T, table_height=self.table_height, estimate=self.estimate_table)
+                parts.append(np.asarray(p, dtype=np.float64))
+                tables.append(table)
+            self.metadata["table_scale"] = [t.scale for t in tables]
+            self.metadata["table"] = [t.summary() for t in tables]
+            self._views = (parts, tables)
+        return self._views
+
     def point_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         """Points ``(N, 3)`` and unit normals ``(N, 3)`` (facing their camera), cropped, table removed.
 
         Normals are estimated per view and oriented towards that view's camera,
-        so they point out of the objects; the protocol's crop volume (z >= 0.055)
-        drops the table.
+        so they point out of the objects; each view's table is fitted, its depth
+        scale corrected and the points within 5 mm of its plane dropped
+        (:meth:`table_views`); the crop volume starts at z = 0.055.
         """
         if self._cloud is None:
             pts, nrm = [], []
-            seen = self._views_with_depth()
-            per_view = depth_to_points(self.depths[seen], self.K, self.T_world_cameras[seen]) if seen.any() else []
-            for p, T in zip(per_view, self.T_world_cameras[seen]):
-                p = np.asarray(p, dtype=np.float64)
-                lo = np.array(CROP_LOW)
-                lo[2] = max(lo[2], self.table_height + 0.005)
-                p, _ = crop_box(p, lo, CROP_HIGH)
+            for p, table in zip(*self.table_views()):
                 if p.shape[0] < 3:
                     continue
                 pts.append(p)
-                nrm.append(estimate_normals(p, camera_position=T[:3, 3]))
+                nrm.append(estimate_normals(p, camera_position=table.camera))
             if pts:
                 self._cloud = (np.concatenate(pts), np.concatenate(nrm))
             else:
                 self._cloud = (np.zeros((0, 3)), np.zeros((0, 3)))
         return self._cloud
 
-    def is_empty(self, min_points: int = 10) -> bool:
-        """True when fewer than ``min_points`` points lie above the table in the crop volume."""
-        return self.point_cloud()[0].shape[0] < min_points
+    def detect_objects(self, min_points: int | None = None) -> ObjectDetection:
+        """The "anything to grasp?" decision of :func:`~bayesgrasp.perception.table.detect_in_views`.
+
+        Args:
+            min_points: points an object needs above 1 cm (default the detector's, 10).
+        """
+        parts, tables = self.table_views()
+        return detect_in_views(parts, tables, **({} if min_points is None else {"min_points": int(min_points)}))
+
+    def is_empty(self, min_points: int | None = None) -> bool:
+        """True when nothing is to grasp: no cluster above the table is an object (see :meth:`detect_objects`).
+
+        The same decision as the planning observation's (``EmptyObservationError``),
+        so a round never ends ``empty_observation`` while an object is in view.
+        """
+        return not self.detect_objects(min_points).found
 
 
 @runtime_checkable

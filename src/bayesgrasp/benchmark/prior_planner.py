@@ -165,13 +165,26 @@ class PriorSamplingPlanner:
         return OccupancyGraspPrior(self.point_prior(observation), self.dof, fingertip_offset=self.fingertip_offset)
 
     def sample(self, observation: Observation) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(h (n, D), occupancy (n,))``: prior draws and the occupancy at their fingertip centres."""
+        """``(h (n, D), occupancy (n,))``: prior draws and the occupancy at their fingertip centres.
+
+        Raises:
+            bayesgrasp.planning.observation.EmptyObservationError: nothing to grasp (no object
+                above the table, or the rejection sampler gave up: ``reason="no_occupancy"``).
+        """
+        from bayesgrasp.planning.planner import prior_exhausted
+
         prior = self.grasp_prior(observation)
         with torch.no_grad():
             # OccupancyGraspPrior.sample, with a cap on the rejection sampler's proposals.
-            c = prior.point_prior.sample_rejection(
-                self.n_samples, generator=self.generator, max_proposals=self.max_proposals
-            ).samples
+            try:
+                c = prior.point_prior.sample_rejection(
+                    self.n_samples, generator=self.generator, max_proposals=self.max_proposals
+                ).samples
+            except RuntimeError as err:
+                empty = prior_exhausted(err)
+                if empty is None:
+                    raise
+                raise empty from err
             q = prior.orientation.sample((self.n_samples,), generator=self.generator).to(c.dtype)
             offset = grasp_point(torch.cat([torch.zeros_like(c), q], dim=-1), self.fingertip_offset)
             h = torch.cat([c - offset, q], dim=-1)
@@ -264,8 +277,9 @@ class OccupancyPriorPlanner(PriorSamplingPlanner):
         d = observation.depths
         seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
         if not seen.any():
-            raise EmptyObservationError("every depth view is empty: nothing to encode")
-        obs = PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen])
+            raise EmptyObservationError("nothing to grasp: every depth view is empty", reason="no_depth")
+        obs = PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen],
+                                  estimate_table=observation.estimate_table)
         rng_seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
         return obs.point_cloud(self.n_points, rng=rng_seed, table_height=observation.table_height)
 
@@ -281,9 +295,5 @@ class OccupancyPriorPlanner(PriorSamplingPlanner):
         try:
             return super().__call__(observation)
         except EmptyObservationError:
-            return PlannerOutput((), np.zeros(0), 0.0)
-        except RuntimeError as err:
-            # Rejection sampling gave up: the network sees (almost) no matter, so there is no grasp to propose.
-            if "rejection sampling" not in str(err):
-                raise
+            # Nothing to grasp: no object above the table, or no occupancy to sample (typed in sample()).
             return PlannerOutput((), np.zeros(0), 0.0)

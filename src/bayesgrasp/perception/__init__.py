@@ -37,6 +37,7 @@ from bayesgrasp.perception.pointcloud import (
     remove_plane,
     remove_table,
     resample_points,
+    validate_cloud,
     voxel_downsample,
 )
 from bayesgrasp.perception.features import (
@@ -66,6 +67,16 @@ from bayesgrasp.perception.segmentation import (
     euclidean_clusters,
     points_by_body,
     segment_objects,
+)
+from bayesgrasp.perception.table import (
+    ObjectDetection,
+    TableEstimate,
+    correct_depth,
+    detect_in_views,
+    detect_objects,
+    estimate_table,
+    remove_table_plane,
+    table_points,
 )
 from bayesgrasp.perception.tsdf import (
     FREE,
@@ -144,4 +155,13 @@ __all__ = [
     "valid_depth_mask",
     "validate_depth",
     "voxel_downsample",
+    "ObjectDetection",
+    "TableEstimate",
+    "correct_depth",
+    "detect_in_views",
+    "detect_objects",
+    "estimate_table",
+    "remove_table_plane",
+    "table_points",
+    "validate_cloud",
 ]

@@ -50,8 +50,14 @@ __all__ = [
     "remove_plane",
     "remove_table",
     "resample_points",
+    "validate_cloud",
     "voxel_downsample",
 ]
+
+#: A cloud whose median |coordinate| or extent exceeds this (in "metres") is taken to be millimetres.
+MM_SUSPECT_CLOUD_M = 20.0
+#: How far (m) outside the workspace cube a given cloud may reach.
+WORKSPACE_MARGIN = 0.10
 
 
 def as_points(points: object, name: str = "points", allow_empty: bool = False) -> np.ndarray:
@@ -75,6 +81,57 @@ def as_points(points: object, name: str = "points", allow_empty: bool = False) -
         raise ValueError(f"{name} is empty (0 points)")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} holds {int((~np.isfinite(arr)).sum())} non-finite value(s)")
+    return arr
+
+
+def validate_cloud(
+    points: object,
+    name: str = "points",
+    *,
+    low: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    high: tuple[float, float, float] = (WORKSPACE_SIZE, WORKSPACE_SIZE, WORKSPACE_SIZE),
+    margin: float = WORKSPACE_MARGIN,
+    min_inside: float = 0.5,
+) -> np.ndarray:
+    """Check a point cloud given in place of an observation; return it as a float numpy array.
+
+    Beyond :func:`as_points` (type, floating dtype, ``(N, 3)`` shape, finite,
+    non-empty) it refuses the two silent failures of hand-made clouds: the wrong
+    unit (millimetres: a median |coordinate| or an extent above
+    :data:`MM_SUSPECT_CLOUD_M`) and the wrong frame (fewer than ``min_inside`` of
+    the points within ``margin`` of the workspace box ``[low, high]``).
+
+    Args:
+        points: ``(N, 3)`` numpy array or torch tensor, metres, workspace frame.
+        name: argument name used in error messages.
+        low, high: the workspace box (default the protocol's 0.3 m cube).
+        margin: how far (m) outside the box points may lie.
+        min_inside: fraction of the points that must lie within the widened box.
+
+    Raises:
+        TypeError: not an array / not floating point.
+        ValueError: wrong shape, empty, non-finite, millimetres, or outside the workspace.
+    """
+    arr = as_points(points, name)
+    p = arr.astype(np.float64)
+    median = float(np.median(np.abs(p)))
+    extent = float((p.max(axis=0) - p.min(axis=0)).max())
+    if median > MM_SUSPECT_CLOUD_M or extent > MM_SUSPECT_CLOUD_M:
+        raise ValueError(
+            f"{name} looks like millimetres, not metres: median |coordinate| is {median:.1f} and the "
+            f"extent {extent:.1f} (> {MM_SUSPECT_CLOUD_M:g} m). Divide by 1000 to pass metres."
+        )
+    lo, hi = _as_vec3(low, "low") - margin, _as_vec3(high, "high") + margin
+    inside = float(np.mean(np.all((p >= lo) & (p <= hi), axis=1)))
+    if inside < min_inside:
+        c = np.median(p, axis=0)
+        raise ValueError(
+            f"{name} lies outside the workspace: {100 * inside:.0f} % of its {p.shape[0]} points are in the box "
+            f"low={tuple(round(float(x), 3) for x in lo)}, high={tuple(round(float(x), 3) for x in hi)} m "
+            f"(the workspace [{tuple(low)}, {tuple(high)}] plus {margin:g} m), its median point is "
+            f"({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f}) m. Points must be in the workspace frame "
+            "(apply T_workspace_world), in metres."
+        )
     return arr
 
 

@@ -11,9 +11,21 @@ identity).  Grasps are planned in the workspace frame and reported in the
 world frame.
 
 :meth:`Observation.point_cloud` turns it into the network input P with the
-same pipeline as the dataset engine (``bayesgrasp.data.generation``):
+pipeline of the dataset engine (``bayesgrasp.data.generation``):
 back-project each view, crop to the protocol's volume, drop the table,
-voxel-downsample, merge the views, resample to ``n_points``.
+voxel-downsample, merge the views, resample to ``n_points``. By default the
+table is taken from the observation (:mod:`bayesgrasp.perception.table`): each
+view's table plane is fitted, the view's depth-scale error ``k`` (dex noise
+multiplies a whole image by one factor) is read off it and divided out, and
+the table is removed relative to the fitted plane; the factors are recorded in
+``metadata["table_scale"]`` (per view) and ``metadata["table"]``.
+``estimate_table=False`` restores the known-height pipeline. With noise-free
+depth both give the same cloud up to points within a hair of the 5 mm cut.
+
+Nothing to grasp is explicit: when no cluster of points stands clearly above
+the table (:func:`~bayesgrasp.perception.table.detect_objects`: a stray pixel or
+noise speckle is not an object, a 2 cm box is) :meth:`Observation.point_cloud`
+raises :class:`EmptyObservationError` with ``reason="nothing_to_grasp"``.
 
 Build one from arrays (:meth:`Observation.from_depth`), from a live simulator
 world (:meth:`Observation.from_world`) or from a stored scene
@@ -39,18 +51,31 @@ from bayesgrasp.perception.pointcloud import (
     CROP_LOW,
     N_POINTS,
     TABLE_HEIGHT,
-    crop_box,
-    remove_table,
     resample_points,
     voxel_downsample,
 )
+from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 __all__ = ["EmptyObservationError", "Observation"]
 
 
 class EmptyObservationError(ValueError):
-    """No observed point is left inside the workspace crop (nothing to grasp)."""
+    """Nothing to grasp: no object stands above the table in the observation.
+
+    Attributes:
+        reason: ``"nothing_to_grasp"`` (points remain, but no cluster is an object),
+            ``"no_points"`` (nothing left after crop and table removal),
+            ``"no_depth"`` (no valid pixel at all) or ``"no_occupancy"`` (the
+            occupancy network sees no matter: the grasp prior cannot be sampled).
+        detection: the :class:`~bayesgrasp.perception.table.ObjectDetection`, when one was made.
+    """
+
+    def __init__(self, message: str, *, reason: str = "nothing_to_grasp",
+                 detection: ObjectDetection | None = None) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.detection = detection
 
 
 def _invert(T: np.ndarray) -> np.ndarray:
@@ -69,7 +94,10 @@ class Observation:
         K: (V, 3, 3) float64 intrinsics (one K is broadcast to every view).
         T_world_camera: (V, 4, 4) float64 camera poses (OpenCV: x right, y down, z forward).
         T_world_workspace: (4, 4) float64 pose of the workspace frame in the world.
-        metadata: free-form provenance (scene seed, renderer, ...).
+        metadata: free-form provenance (scene seed, renderer, ...); :meth:`point_cloud`
+            adds ``"table_scale"`` (the V depth-scale factors) and ``"table"``.
+        estimate_table: default of :meth:`point_cloud`'s ``estimate_table`` (fit each
+            view's table and correct its depth scale); False = the known table height.
     """
 
     depth: np.ndarray
@@ -77,6 +105,7 @@ class Observation:
     T_world_camera: np.ndarray
     T_world_workspace: np.ndarray = field(default_factory=lambda: np.eye(4))
     metadata: dict[str, Any] = field(default_factory=dict)
+    estimate_table: bool = True
 
     def __post_init__(self) -> None:
         depth = np.asarray(self.depth) if not isinstance(self.depth, np.ndarray) else self.depth
@@ -99,6 +128,8 @@ class Observation:
             raise ValueError(f"T_world_workspace must be one (4, 4) transform, got {T_ww.shape}")
         if not isinstance(self.metadata, dict):
             raise TypeError(f"metadata must be a dict, got {type(self.metadata).__name__}")
+        if not isinstance(self.estimate_table, (bool, np.bool_)):
+            raise TypeError(f"estimate_table must be a bool, got {self.estimate_table!r}")
         object.__setattr__(self, "depth", depth)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "T_world_camera", T)
@@ -199,6 +230,52 @@ class Observation:
         return self.T_workspace_world[None] @ self.T_world_camera
 
     # ------------------------------------------------------------- perception
+    def table_views(
+        self,
+        *,
+        low: Sequence[float] = CROP_LOW,
+        high: Sequence[float] = CROP_HIGH,
+        table_height: float = TABLE_HEIGHT,
+        estimate_table: bool | None = None,
+        table_seed: int | None = None,
+    ) -> tuple[list[np.ndarray], list[TableEstimate]]:
+        """Per view: ``(N_i, 3)`` float32 points above the table (cropped, workspace frame) and the view's table.
+
+        Records ``metadata["table_scale"]`` (the V depth-scale factors) and
+        ``metadata["table"]`` (per-view summaries, fallbacks included).
+
+        Args:
+            low, high: crop volume (workspace frame).
+            table_height: the known table height (workspace frame).
+            estimate_table: fit each view's table and correct its depth scale;
+                False uses the known table as is; None (default) = :attr:`estimate_table`.
+            table_seed: RANSAC seed (None: a fixed seed, so the call is deterministic
+                and leaves the caller's random stream alone).
+        """
+        if estimate_table is None:
+            estimate_table = bool(self.estimate_table)
+        parts, tables = [], []
+        for d, K, T in zip(self.depth, self.K, self.T_workspace_camera):
+            p, table = table_points(d, K, T, rng=table_seed, low=low, high=high, table_height=table_height,
+                                    estimate=estimate_table)
+            parts.append(p)
+            tables.append(table)
+        self.metadata["table_scale"] = [t.scale for t in tables]
+        self.metadata["table"] = [t.summary() for t in tables]
+        return parts, tables
+
+    def detect_objects(self, **options: Any) -> ObjectDetection:
+        """Is there anything to grasp? :func:`~bayesgrasp.perception.table.detect_in_views` on :meth:`table_views`.
+
+        Args:
+            **options: :meth:`table_views` options (``low``, ``high``, ``table_height``,
+                ``estimate_table``, ``table_seed``) and detection options
+                (``min_points``, ``min_height``, ``min_size``, ``cluster_radius``).
+        """
+        view_keys = {"low", "high", "table_height", "estimate_table", "table_seed"}
+        parts, tables = self.table_views(**{k: v for k, v in options.items() if k in view_keys})
+        return detect_in_views(parts, tables, **{k: v for k, v in options.items() if k not in view_keys})
+
     def point_cloud(
         self,
         n_points: int = N_POINTS,
@@ -208,28 +285,48 @@ class Observation:
         low: Sequence[float] = CROP_LOW,
         high: Sequence[float] = CROP_HIGH,
         table_height: float = TABLE_HEIGHT,
+        estimate_table: bool | None = None,
+        table_seed: int | None = None,
+        require_object: bool = True,
     ) -> np.ndarray:
         """The network input P: (n_points, 3) float32 in the workspace frame.
 
+        Args:
+            n_points: output size.
+            rng: the resampling seed (the table fit has its own ``table_seed``).
+            voxel_size: per-view voxel downsampling (m).
+            low, high, table_height, estimate_table, table_seed: see :meth:`table_views`.
+            require_object: raise :class:`EmptyObservationError` when
+                :func:`~bayesgrasp.perception.table.detect_objects` finds no object
+                (default); False only refuses an empty cloud.
+
         Raises:
-            EmptyObservationError: no point survives the crop and table removal.
+            EmptyObservationError: nothing to grasp (``reason`` says which case).
         """
         if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
             raise ValueError(f"voxel_size must be finite and > 0, got {voxel_size!r}")
+        views, tables = self.table_views(low=low, high=high, table_height=table_height,
+                                         estimate_table=estimate_table, table_seed=table_seed)
+        where = f"(low={tuple(low)}, high={tuple(high)}, table z={table_height}, table scale per view " \
+                f"{[round(t.scale, 4) for t in tables]})"
+        if not any(p.shape[0] for p in views):
+            raise EmptyObservationError(
+                f"nothing to grasp: no observed point lies inside the workspace crop above the table {where}",
+                reason="no_points",
+            )
+        if require_object:
+            found = detect_in_views(views, tables)
+            if not found.found:
+                raise EmptyObservationError(
+                    f"nothing to grasp: no object stands above the table {where}: {found.describe()}",
+                    reason="nothing_to_grasp", detection=found,
+                )
         parts = []
-        for d, K, T in zip(self.depth, self.K, self.T_workspace_camera):
-            p = depth_to_points(d, K, T)
-            p, _ = crop_box(p, low, high)
-            p, _ = remove_table(p, table_height)
+        for p in views:
             if p.shape[0] == 0:
                 continue
             if voxel_size is not None:
                 p = voxel_downsample(p, float(voxel_size))
             parts.append(np.asarray(p, dtype=np.float64))
-        if not parts:
-            raise EmptyObservationError(
-                "no observed point lies inside the workspace crop above the table "
-                f"(low={tuple(low)}, high={tuple(high)}, table z={table_height})"
-            )
         points = np.concatenate(parts)
         return resample_points(points, n_points, rng=numpy_rng(rng)).astype(np.float32)

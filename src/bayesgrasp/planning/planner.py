@@ -23,6 +23,14 @@
    geodesic HMC with chains started at the optimised points.
 
 Wall times of every stage are in :attr:`GraspPlan.timing`.
+
+Nothing to grasp is explicit: :func:`plan` raises
+:class:`~bayesgrasp.planning.observation.EmptyObservationError` (a ValueError;
+``reason`` names the case) when the observation holds no object above the
+table, and when the occupancy network sees no matter so that the grasp prior
+cannot be sampled (``reason="no_occupancy"``). A point cloud given instead of an
+observation is checked first (:func:`~bayesgrasp.perception.pointcloud.validate_cloud`:
+shape, dtype, finite values, metres, in the workspace) and must hold an object too.
 """
 
 from __future__ import annotations
@@ -44,7 +52,9 @@ from bayesgrasp.geometry.rotations import (
 from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
 from bayesgrasp.inference.map import MAPResult, find_map
 from bayesgrasp.inference.posterior import Posterior
-from bayesgrasp.planning.observation import Observation
+from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, validate_cloud
+from bayesgrasp.perception.table import detect_objects
+from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.posterior import (
     GraspModel,
     GraspPosterior,
@@ -52,7 +62,56 @@ from bayesgrasp.planning.posterior import (
 )
 from bayesgrasp.rng import SeedLike, torch_generator
 
-__all__ = ["GraspPlan", "PlannedGrasp", "grasp_pose_workspace", "plan", "plan_posterior"]
+__all__ = [
+    "GraspPlan",
+    "PlannedGrasp",
+    "check_point_cloud",
+    "grasp_pose_workspace",
+    "plan",
+    "plan_posterior",
+    "prior_exhausted",
+]
+
+
+def prior_exhausted(err: BaseException) -> EmptyObservationError | None:
+    """The typed "nothing to grasp" error for the occupancy prior's rejection sampler giving up.
+
+    :meth:`~bayesgrasp.distributions.occupancy_prior.OccupancyPointPrior.sample_rejection`
+    raises a plain RuntimeError when the occupancy is (almost) zero everywhere; this
+    is the one place that recognises it (callers re-raise the returned error
+    ``from err``). Returns None for any other error.
+    """
+    if isinstance(err, RuntimeError) and "rejection sampling" in str(err):
+        return EmptyObservationError(
+            f"nothing to grasp: the occupancy network sees (almost) no matter, the grasp prior cannot be sampled ({err})",
+            reason="no_occupancy",
+        )
+    return None
+
+
+def check_point_cloud(points: np.ndarray | torch.Tensor, name: str = "observation") -> np.ndarray:
+    """Validate an (N, 3) cloud given to :func:`plan` in place of an observation.
+
+    :func:`~bayesgrasp.perception.pointcloud.validate_cloud` (floating dtype, (N, 3),
+    finite, metres, within 0.1 m of the workspace cube), then the observation's
+    object test (:func:`~bayesgrasp.perception.table.detect_objects`, heights above
+    the known table z = 0.05).
+
+    Returns:
+        ``(N, 3)`` numpy array (the input's dtype).
+
+    Raises:
+        TypeError, ValueError: a malformed cloud (the message says what is wrong).
+        EmptyObservationError: the cloud holds no object above the table.
+    """
+    arr = validate_cloud(points, name)
+    found = detect_objects(arr)
+    if not found.found:
+        raise EmptyObservationError(
+            f"nothing to grasp: the {name} point cloud holds no object above the table z = {TABLE_HEIGHT}: "
+            f"{found.describe()}", reason="nothing_to_grasp", detection=found,
+        )
+    return arr
 
 
 @dataclass(frozen=True)
@@ -238,7 +297,13 @@ def plan_posterior(
         post = Posterior(_SupportOnly(posterior.prior), post.log_ratio, posterior.manifold, chunk_size=post.chunk_size)
 
     t = time.perf_counter()
-    theta0 = post.sample_prior(n_prior, generator=g)
+    try:
+        theta0 = post.sample_prior(n_prior, generator=g)
+    except RuntimeError as err:
+        empty = prior_exhausted(err)
+        if empty is None:
+            raise
+        raise empty from err
     with torch.no_grad():
         log_r1 = posterior.log_ratio(theta0, 1.0)
         # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
@@ -317,7 +382,16 @@ def plan(
 
     Returns:
         :class:`GraspPlan` with ranked grasps (world frame) and timings.
+
+    Raises:
+        EmptyObservationError: nothing to grasp (``err.reason``: ``"nothing_to_grasp"``,
+            ``"no_points"``, ``"no_occupancy"``); catch it to report the empty case.
+        TypeError, ValueError: a malformed observation or point cloud.
     """
+    if isinstance(observation, (np.ndarray, torch.Tensor)):
+        observation = check_point_cloud(observation)
+    elif not isinstance(observation, Observation):
+        raise TypeError(f"observation must be an Observation or an (N, 3) point cloud, got {type(observation).__name__}")
     g = torch_generator(generator)
     t = time.perf_counter()
     cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))

@@ -1,0 +1,474 @@
+"""The table from the observation: per-view plane fit, depth-scale correction, object detection.
+
+Why: the benchmark's "dex" depth noise (GIGA) multiplies a whole depth image by
+one Gamma(1000, 0.001) draw ``k`` (sd ~3 %). Scaling depth by ``k`` moves every
+point along its camera ray, ``p' = c + k (p - c)`` (``c`` the camera centre),
+so the table plane ``n . p = h`` is seen as the parallel plane at distance
+``k (n . c - h)`` from the camera: at the side view's 0.35 m height above the
+table that is ~1 cm off. A fixed table height then either keeps table points or
+deletes low objects.
+
+:func:`estimate_table` fits the table plane of one view by RANSAC
+(:func:`~bayesgrasp.perception.pointcloud.fit_plane_ransac`) on the points whose
+implied scale is near 1, and reads ``k`` off the fit along the camera geometry:
+the ray from ``c`` through the inliers' centroid ``m`` (a point of the fitted
+plane) meets the known table plane at ``c + t (m - c)``, so
+
+    ``k = 1 / t = n . (c - m) / (n . c - h)``
+
+(horizontal table: ``k = (c_z - z_fit) / (c_z - z_table)``); this is exact for
+a pure scale error and any table normal ``n``. ``depth / k``
+(:func:`correct_depth`) undoes it. Sanity bounds (``|k - 1|``, the fitted
+normal's tilt from ``n``, the inlier count) else fall back to the known table
+(``k = 1``, :attr:`TableEstimate.fallback` set, :attr:`TableEstimate.reason`
+says why).
+
+:func:`table_points` runs the whole per-view pipeline (estimate, correct,
+back-project, crop, remove the points within ``eps`` of the corrected fitted
+plane), and :func:`detect_objects` decides whether anything graspable is left:
+Euclidean clusters (:func:`~bayesgrasp.perception.segmentation.euclidean_clusters`)
+with enough points standing clearly above the table (a stray pixel or the
+smooth additive part of dex noise is not an object; a 2 cm high box is).
+
+Points and planes are in the frame of ``T_world_camera`` (the workspace frame
+when it is ``T_workspace_camera``). Planes are ``normal . p + offset = 0`` with
+unit normals pointing up (towards the camera side of the table).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bayesgrasp.perception.depth import ArrayLike, check_intrinsics, check_transform, depth_to_point_map
+from bayesgrasp.perception.pointcloud import (
+    CROP_HIGH,
+    CROP_LOW,
+    TABLE_HEIGHT,
+    as_points,
+    crop_box,
+    fit_plane_ransac,
+)
+from bayesgrasp.rng import NumpySeedLike, numpy_rng
+
+__all__ = [
+    "ObjectDetection",
+    "TableEstimate",
+    "correct_depth",
+    "detect_in_views",
+    "detect_objects",
+    "estimate_table",
+    "remove_table_plane",
+    "table_points",
+]
+
+#: xy margin (m) around the crop volume in which table points are looked for.
+TABLE_REGION_MARGIN = 0.10
+#: Fixed seed of the RANSAC fit when the caller gives none (keeps results deterministic
+#: without consuming the caller's resampling stream).
+DEFAULT_TABLE_SEED = 0
+
+
+@dataclass(frozen=True)
+class TableEstimate:
+    """The table of one depth view and the view's depth-scale factor.
+
+    Attributes:
+        scale: ``k``, the factor the depth image was multiplied by (1.0 on fallback);
+            the corrected depth is ``depth / scale``.
+        normal: ``(3,)`` unit normal of the table plane after correction (points up).
+        offset: the corrected plane's offset: ``normal . p + offset = 0``.
+        fitted_normal, fitted_offset: the plane fitted to the *uncorrected* points
+            (None when no fit was possible).
+        n_inliers: table inliers of the fit (0 when no fit was possible).
+        residual: RMS distance (m) of the inliers to the fitted plane (nan without a fit).
+        fallback: True when the known table was used instead of the fit.
+        reason: why it fell back ("" when it did not).
+        camera: ``(3,)`` camera centre.
+    """
+
+    scale: float
+    normal: np.ndarray
+    offset: float
+    fitted_normal: np.ndarray | None
+    fitted_offset: float | None
+    n_inliers: int
+    residual: float
+    fallback: bool
+    reason: str
+    camera: np.ndarray
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed height ``(N,)`` of ``(N, 3)`` corrected points above the table plane."""
+        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset
+
+    def summary(self) -> dict[str, object]:
+        """A JSON-friendly record (for an observation's metadata)."""
+        return {
+            "scale": float(self.scale),
+            "fallback": bool(self.fallback),
+            "reason": self.reason,
+            "n_inliers": int(self.n_inliers),
+            "residual": float(self.residual),
+            "normal": [float(x) for x in self.normal],
+            "offset": float(self.offset),
+        }
+
+
+def _unit(v: object, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) < 1e-12:
+        raise ValueError(f"{name} must be 3 finite numbers, not all 0, got {v!r}")
+    return a / np.linalg.norm(a)
+
+
+def _check_positive(value: float, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not (
+        math.isfinite(value) and value > 0
+    ):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _known(normal: np.ndarray, height: float, camera: np.ndarray, n_inl: int, reason: str,
+           fitted: tuple[np.ndarray, float] | None = None, residual: float = float("nan")) -> TableEstimate:
+    return TableEstimate(
+        scale=1.0, normal=normal.copy(), offset=-float(height), fitted_normal=None if fitted is None else fitted[0],
+        fitted_offset=None if fitted is None else fitted[1], n_inliers=n_inl, residual=residual, fallback=True,
+        reason=reason, camera=camera.copy(),
+    )
+
+
+def estimate_table(
+    depth: ArrayLike,
+    K: ArrayLike,
+    T_world_camera: ArrayLike,
+    *,
+    rng: NumpySeedLike | None = None,
+    table_height: float = TABLE_HEIGHT,
+    table_normal: Sequence[float] = (0.0, 0.0, 1.0),
+    region_low: Sequence[float] | None = None,
+    region_high: Sequence[float] | None = None,
+    max_scale_error: float = 0.1,
+    max_tilt: float = math.radians(10.0),
+    min_inliers: int = 500,
+    threshold: float = 0.005,
+    n_iterations: int = 200,
+    max_fit_points: int = 20_000,
+    snap: float = 2e-4,
+) -> TableEstimate:
+    """Fit the table plane of one depth view and the view's depth-scale factor ``k``.
+
+    Args:
+        depth: ``(H, W)`` z-depth in metres (NaN / 0 = missing).
+        K: ``(3, 3)`` intrinsics.
+        T_world_camera: ``(4, 4)`` camera pose in the frame of the known table.
+        rng: numpy Generator or int seed of the RANSAC fit; None uses the fixed
+            seed :data:`DEFAULT_TABLE_SEED` (deterministic).
+        table_height, table_normal: the known table ``normal . p = table_height``.
+        region_low, region_high: ``(2,)`` xy box (m) in which table points are looked
+            for; default the crop volume's xy range widened by 0.1 m.
+        max_scale_error: candidates and the accepted fit satisfy ``|k - 1| <= this``.
+        max_tilt: the fitted normal must be within this angle (rad) of ``table_normal``.
+        min_inliers: fewer table inliers fall back to the known table.
+        threshold: RANSAC inlier distance (m).
+        n_iterations: RANSAC hypotheses.
+        max_fit_points: RANSAC runs on at most this many candidates (random subset);
+            the refinement uses all of them.
+        snap: a fit within this of ``k = 1`` (and within 0.1 deg of ``table_normal``)
+            is the known table itself: the estimate returns it exactly (``scale`` 1.0,
+            not a fallback), so noise-free depth gives the known-height pipeline's
+            points bit for bit (a z-buffer fit is ~2e-5 off; dex's k has sd 3e-2).
+
+    Returns:
+        :class:`TableEstimate` (``fallback`` set when a bound failed).
+    """
+    n_t = _unit(table_normal, "table_normal")
+    if not math.isfinite(table_height):
+        raise ValueError(f"table_height must be finite, got {table_height!r}")
+    if not (math.isfinite(max_scale_error) and 0 < max_scale_error < 1):
+        raise ValueError(f"max_scale_error must be in (0, 1), got {max_scale_error!r}")
+    if not (math.isfinite(snap) and 0 <= snap < max_scale_error):
+        raise ValueError(f"snap must be in [0, max_scale_error), got {snap!r}")
+    if not (math.isfinite(max_tilt) and 0 < max_tilt < math.pi / 2):
+        raise ValueError(f"max_tilt must be in (0, pi/2) rad, got {max_tilt!r}")
+    if isinstance(min_inliers, bool) or not isinstance(min_inliers, (int, np.integer)) or min_inliers < 3:
+        raise ValueError(f"min_inliers must be an int >= 3, got {min_inliers!r}")
+    if isinstance(max_fit_points, bool) or not isinstance(max_fit_points, (int, np.integer)) or max_fit_points < 3:
+        raise ValueError(f"max_fit_points must be an int >= 3, got {max_fit_points!r}")
+    _check_positive(threshold, "threshold")
+    T = check_transform(T_world_camera).numpy()
+    if T.ndim != 2:
+        raise ValueError(f"T_world_camera must be one (4, 4) transform, got {T.shape}")
+    if check_intrinsics(K).dim() != 2:
+        raise ValueError("K must be one (3, 3) matrix")
+    lo = np.asarray(CROP_LOW[:2], float) - TABLE_REGION_MARGIN if region_low is None else np.asarray(region_low, float)
+    hi = np.asarray(CROP_HIGH[:2], float) + TABLE_REGION_MARGIN if region_high is None else np.asarray(region_high, float)
+    if lo.shape != (2,) or hi.shape != (2,) or not (lo < hi).all():
+        raise ValueError(f"region_low / region_high must be (2,) with low < high, got {lo}, {hi}")
+    c = T[:3, 3].astype(np.float64)
+    s = float(n_t @ c - table_height)  # the camera's height above the known table
+    if s <= 1e-6:
+        return _known(n_t, table_height, c, 0, "camera_not_above_table")
+    gen = numpy_rng(DEFAULT_TABLE_SEED if rng is None else rng)
+
+    d = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+    if not (np.isfinite(d) & (d > 0)).any():
+        return _known(n_t, table_height, c, 0, "no_valid_pixel")
+    pmap = depth_to_point_map(d, K, T)
+    p = pmap.reshape(-1, 3).astype(np.float64)
+    p = p[np.isfinite(p[:, 2])]
+    # Each point's implied scale if it lay on the known table; the table's points share one k.
+    k_pt = (n_t @ c - p @ n_t) / s
+    band = max_scale_error + threshold / s
+    cand = p[(np.abs(k_pt - 1.0) <= band) & np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), axis=1)]
+    if cand.shape[0] < min_inliers:
+        return _known(n_t, table_height, c, int(cand.shape[0]), "too_few_table_points")
+    fit_pts = cand if cand.shape[0] <= max_fit_points else cand[gen.choice(cand.shape[0], max_fit_points, replace=False)]
+    try:
+        plane = fit_plane_ransac(fit_pts, rng=gen, threshold=threshold, n_iterations=n_iterations,
+                                 up=tuple(n_t), max_tilt=max_tilt)
+    except ValueError:
+        return _known(n_t, table_height, c, 0, "no_plane_found")
+    normal, offset = plane.normal, plane.offset
+    # Refine by least squares on every candidate within the threshold (twice: the subset's plane
+    # is a hair off), keeping the normal on the table's side.
+    inl = np.zeros(cand.shape[0], dtype=bool)
+    for _ in range(2):
+        inl = np.abs(cand @ normal + offset) <= threshold
+        if inl.sum() < 3:
+            break
+        m = cand[inl].mean(axis=0)
+        _, _, vt = np.linalg.svd(cand[inl] - m, full_matrices=False)
+        normal = vt[-1] if vt[-1] @ n_t >= 0 else -vt[-1]
+        offset = float(-normal @ m)
+    inl = np.abs(cand @ normal + offset) <= threshold
+    n_inl = int(inl.sum())
+    residual = float(np.sqrt(np.mean((cand[inl] @ normal + offset) ** 2))) if n_inl else float("nan")
+    fitted = (normal.copy(), float(offset))
+    if n_inl < min_inliers:
+        return _known(n_t, table_height, c, n_inl, "too_few_inliers", fitted, residual)
+    tilt = math.acos(min(1.0, float(normal @ n_t)))
+    if tilt > max_tilt:
+        return _known(n_t, table_height, c, n_inl, f"tilt_{math.degrees(tilt):.1f}deg", fitted, residual)
+    m = cand[inl].mean(axis=0)  # a point of the fitted plane
+    denom = float(n_t @ (c - m))
+    if denom <= 1e-9:
+        return _known(n_t, table_height, c, n_inl, "plane_behind_camera", fitted, residual)
+    # The ray c + t (m - c) meets the known table at t = s / n.(c - m); the image was scaled by 1 / t.
+    k = denom / s
+    if not abs(k - 1.0) <= max_scale_error:
+        return _known(n_t, table_height, c, n_inl, f"scale_{k:.3f}_out_of_bounds", fitted, residual)
+    if abs(k - 1.0) <= snap and tilt <= math.radians(0.1):
+        return TableEstimate(
+            scale=1.0, normal=n_t.copy(), offset=-float(table_height), fitted_normal=fitted[0],
+            fitted_offset=fitted[1], n_inliers=n_inl, residual=residual, fallback=False, reason="", camera=c,
+        )
+    # The fitted plane in the corrected frame p_c = c + (p - c) / k.
+    off_c = float((normal @ c * (1.0 - k) + offset) / k)
+    return TableEstimate(
+        scale=float(k), normal=normal, offset=off_c, fitted_normal=fitted[0], fitted_offset=fitted[1],
+        n_inliers=n_inl, residual=residual, fallback=False, reason="", camera=c,
+    )
+
+
+def correct_depth(depth: ArrayLike, scale: float | TableEstimate) -> np.ndarray:
+    """``depth / k``: undo one view's depth-scale error.  ``(H, W)`` -> ``(H, W)`` float32 (missing stays missing)."""
+    k = scale.scale if isinstance(scale, TableEstimate) else scale
+    _check_positive(k, "scale")
+    d = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+    if not np.issubdtype(d.dtype, np.floating):
+        raise TypeError(f"depth must be floating point metres, got dtype {d.dtype}")
+    return (d.astype(np.float64) / float(k)).astype(np.float32)
+
+
+def remove_table_plane(
+    points: np.ndarray | torch.Tensor, table: TableEstimate, eps: float = 0.005
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the points more than ``eps`` above the (corrected) table plane of ``table``.
+
+    Returns:
+        ``(M, 3)`` kept points and their ``(N,)`` mask.
+    """
+    p = as_points(points, allow_empty=True)
+    if not (math.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
+    mask = table.distance(p) > eps
+    return p[mask], mask
+
+
+def table_points(
+    depth: ArrayLike,
+    K: ArrayLike,
+    T_world_camera: ArrayLike,
+    *,
+    rng: NumpySeedLike | None = None,
+    low: Sequence[float] = CROP_LOW,
+    high: Sequence[float] = CROP_HIGH,
+    table_height: float = TABLE_HEIGHT,
+    eps: float = 0.005,
+    estimate: bool = True,
+    **fit_options: object,
+) -> tuple[np.ndarray, TableEstimate]:
+    """One view's points above the table: estimate the table, correct the depth, crop, remove the table.
+
+    Args:
+        depth: ``(H, W)`` metres; K ``(3, 3)``; T_world_camera ``(4, 4)``.
+        rng: RANSAC seed (None: the fixed :data:`DEFAULT_TABLE_SEED`).
+        low, high: crop volume.
+        table_height: the known (horizontal) table height.
+        eps: points within this height above the table plane are removed.
+        estimate: False skips the fit and uses the known table (the old pipeline).
+        **fit_options: passed to :func:`estimate_table`.
+
+    Returns:
+        ``(M, 3)`` float32 points (corrected depth) and the view's :class:`TableEstimate`.
+    """
+    T = check_transform(T_world_camera).numpy()
+    if estimate:
+        table = estimate_table(depth, K, T, rng=rng, table_height=table_height, **fit_options)  # type: ignore[arg-type]
+    else:
+        table = _known(np.array([0.0, 0.0, 1.0]), table_height, T[:3, 3].astype(np.float64), 0, "disabled")
+    d = correct_depth(depth, table) if table.scale != 1.0 else depth
+    pmap = depth_to_point_map(d, K, T)
+    p = pmap.reshape(-1, 3)
+    p = p[np.isfinite(p[:, 2])]
+    p, _ = crop_box(p, low, high)
+    p, _ = remove_table_plane(p, table, eps)
+    return p, table
+
+
+@dataclass(frozen=True)
+class ObjectDetection:
+    """Is there anything to grasp? The result of :func:`detect_objects`.
+
+    Attributes:
+        found: True when at least one cluster is an object.
+        n_objects: clusters accepted as objects.
+        n_clusters: clusters of any size.
+        n_points: points examined.
+        largest_cluster: points of the largest cluster (0 if none).
+        max_height: largest height (m) above the table among the examined points (0 if none).
+        reason: "" when found, else why not ("no_points", "speckle_only").
+    """
+
+    found: bool
+    n_objects: int
+    n_clusters: int
+    n_points: int
+    largest_cluster: int
+    max_height: float
+    reason: str
+
+    def describe(self) -> str:
+        """One line for error messages."""
+        return (
+            f"{self.n_points} point(s) above the table in {self.n_clusters} cluster(s), largest "
+            f"{self.largest_cluster} point(s), highest {100 * self.max_height:.1f} cm above the table"
+        )
+
+
+def detect_objects(
+    points: np.ndarray | torch.Tensor,
+    *,
+    height: np.ndarray | None = None,
+    table_height: float = TABLE_HEIGHT,
+    cluster_radius: float = 0.01,
+    min_points: int = 10,
+    min_height: float = 0.01,
+    min_size: float = 0.01,
+) -> ObjectDetection:
+    """Decide whether ``points`` (table removed) hold an object.
+
+    A cluster (single linkage at ``cluster_radius``) is an object when at least
+    ``min_points`` of its points stand ``min_height`` or more above the table and
+    those points span at least ``min_size`` (largest side of their axis-aligned
+    box). A stray pixel, or the millimetre-high bumps that dex's smooth additive
+    noise leaves on a table (about 1 cm at most, a few points each), is not; a
+    2 cm high box is. Counts assume roughly 3 mm point spacing (the pipeline's
+    voxel size).
+
+    Args:
+        points: ``(N, 3)`` points above the table (e.g. voxel-downsampled).
+        height: ``(N,)`` their heights above the table plane; default ``z - table_height``.
+        table_height: used when ``height`` is None.
+        cluster_radius: clustering link distance (m).
+        min_points: points above ``min_height`` an object needs.
+        min_height: height (m) above the table that counts as standing on it.
+        min_size: physical extent (m) of those points.
+
+    Returns:
+        :class:`ObjectDetection`.
+    """
+    from bayesgrasp.perception.segmentation import euclidean_clusters
+
+    p = as_points(points, allow_empty=True).astype(np.float64)
+    if isinstance(min_points, bool) or not isinstance(min_points, (int, np.integer)) or min_points < 1:
+        raise ValueError(f"min_points must be an int >= 1, got {min_points!r}")
+    for name, v in (("cluster_radius", cluster_radius), ("min_height", min_height), ("min_size", min_size)):
+        if not (math.isfinite(v) and v >= 0) or (name == "cluster_radius" and v == 0):
+            raise ValueError(f"{name} must be finite and >= 0 (cluster_radius > 0), got {v!r}")
+    h = p[:, 2] - float(table_height) if height is None else np.asarray(height, dtype=np.float64).reshape(-1)
+    if h.shape[0] != p.shape[0]:
+        raise ValueError(f"height must have one value per point ({p.shape[0]}), got {h.shape[0]}")
+    if p.shape[0] == 0:
+        return ObjectDetection(False, 0, 0, 0, 0, 0.0, "no_points")
+    labels = euclidean_clusters(p, cluster_radius, min_size=1)
+    n_clusters = int(labels.max()) + 1
+    n_objects = 0
+    high = h >= min_height
+    for i in range(n_clusters):
+        sel = (labels == i) & high
+        if int(sel.sum()) < min_points:
+            continue  # clusters are ranked by size, but the high points need not follow that order
+        q = p[sel]
+        if float((q.max(axis=0) - q.min(axis=0)).max()) >= min_size:
+            n_objects += 1
+    largest = int((labels == 0).sum())
+    return ObjectDetection(
+        n_objects > 0, n_objects, n_clusters, int(p.shape[0]), largest, float(max(h.max(), 0.0)),
+        "" if n_objects else "speckle_only",
+    )
+
+
+#: Voxel size (m) of the cloud :func:`detect_in_views` decides on (the pipeline's network-input voxel).
+DETECTION_VOXEL = 0.003
+
+
+def detect_in_views(
+    view_points: Sequence[np.ndarray],
+    tables: Sequence[TableEstimate],
+    *,
+    voxel_size: float = DETECTION_VOXEL,
+    **detect_options: object,
+) -> ObjectDetection:
+    """:func:`detect_objects` on the views' points above the table, each voxel-downsampled.
+
+    The one decision "is there anything to grasp?" of both observations (planning
+    and benchmark), independent of the caller's own voxel size.
+
+    Args:
+        view_points: per view, ``(N_i, 3)`` points above that view's table (from :func:`table_points`).
+        tables: the views' :class:`TableEstimate` (heights are taken above each view's plane).
+        voxel_size: voxel (m) applied per view before clustering.
+        **detect_options: ``cluster_radius``, ``min_points``, ``min_height``, ``min_size``.
+    """
+    from bayesgrasp.perception.pointcloud import voxel_downsample
+
+    if len(view_points) != len(tables):
+        raise ValueError(f"{len(view_points)} point sets for {len(tables)} table estimates")
+    pts, hts = [], []
+    for p, table in zip(view_points, tables):
+        p = as_points(p, allow_empty=True)
+        if p.shape[0] == 0:
+            continue
+        v = voxel_downsample(p, voxel_size).astype(np.float64)
+        pts.append(v)
+        hts.append(table.distance(v))
+    if not pts:
+        return detect_objects(np.zeros((0, 3)), **detect_options)  # type: ignore[arg-type]
+    return detect_objects(np.concatenate(pts), height=np.concatenate(hts), **detect_options)  # type: ignore[arg-type]
