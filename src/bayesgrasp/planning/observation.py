@@ -43,7 +43,6 @@ import numpy as np
 from bayesgrasp.perception.depth import (
     check_intrinsics,
     check_transform,
-    depth_to_points,
     validate_depth,
 )
 from bayesgrasp.perception.pointcloud import (
