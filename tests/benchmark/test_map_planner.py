@@ -130,7 +130,7 @@ def test_a_whole_benchmark_round_runs(model6, tmp_path):
     from bayesgrasp.benchmark.metrics import read_grasp_log, read_round_log
     from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark
 
-    config = RoundConfig(scene="packed", n_objects=3, image_scale=0.5)
+    config = RoundConfig(scene="packed", n_objects=3, object_set="random_urdfs_test", image_scale=0.5)
     summaries = run_benchmark(lambda seed: MAPPlanner(model6, seed=seed, **TINY), config, [0], 1, tmp_path)
     rounds = read_round_log(tmp_path / "rounds.csv")
     assert [(r.planner, r.seed, r.round_id) for r in rounds] == [("map6", 0, 0)]

@@ -130,7 +130,7 @@ def test_occupancy4_clears_objects_in_simulated_rounds(network):
     """Physical outcome: the occupancy prior sample removes objects from packed scenes; the uniform one does not."""
     from bayesgrasp.benchmark.rounds import RoundConfig, run_round
 
-    cfg = RoundConfig(image_scale=0.5)
+    cfg = RoundConfig(object_set="random_urdfs_test", image_scale=0.5)
     occ = [run_round(OccupancyPriorPlanner(r, network=network), cfg, 0, r)[0] for r in range(4)]
     uni = [run_round(UniformPriorPlanner(r), cfg, 0, r)[0] for r in range(4)]
     assert sum(r.n_successes for r in occ) >= 2

@@ -11,6 +11,7 @@ import torch
 from bayesgrasp.data.generation import (
     SHIPPED_CONFIGS,
     derive_seed,
+    generate_scene_data,
     generate_shard,
     load_config,
     context_from_arrays,
@@ -50,7 +51,18 @@ def test_shipped_configs_load_and_validate() -> None:
         assert cfg["name"] == name
         kinds[name] = cfg["scene"]["kind"]
     assert kinds == {"single_depth": "single", "single_tsdf": "single", "packed_depth": "packed",
-                     "occupancy": "packed", "grasp4_packed": "packed", "grasp6_packed": "packed"}
+                     "occupancy": "packed", "grasp4_packed": "packed", "grasp6_packed": "packed",
+                     "grasp4_vgn_packed": "packed", "grasp6_vgn_packed": "packed", "grasp4_vgn_pile": "pile",
+                     "grasp6_vgn_pile": "pile"}
+    # The shipped models' data used the earlier velocity closing (kept so their commands reproduce them);
+    # the standard-set configs label with the reference's position closing on the standard train objects.
+    assert {n: load_config(n)["lift"]["closing"] for n in ("grasp4_packed", "grasp6_vgn_pile")} == {
+        "grasp4_packed": "velocity", "grasp6_vgn_pile": "position"}
+    assert load_config("grasp6_vgn_pile")["scene"]["objects"] == "vgn_pile_train"
+    assert load_config("packed_depth")["lift"]["closing"] == "position"  # the default
+    # The benchmark's 20 N for the standard-set configs; the scene latent (U(35, 40)) for the earlier ones.
+    assert load_config("grasp4_vgn_packed")["lift"]["finger_force"] == 20.0
+    assert load_config("grasp6_packed")["lift"]["finger_force"] == "scene"
     assert load_config("single_tsdf")["tsdf"]["resolution"] == 40
     assert load_config("occupancy")["occupancy"]["n_points"] > 0
     assert load_config("packed_depth")["views"] == "side"
@@ -61,6 +73,10 @@ def test_bad_configs_are_refused_by_name(tmp_path) -> None:
         load_config({**TINY, "colour": 1})
     with pytest.raises(ValueError, match="scene.kind"):
         load_config(TINY, {"scene": {"kind": "heap"}})
+    with pytest.raises(ValueError, match="lift.closing must be one of"):
+        load_config(TINY, {"lift": {"closing": "torque"}})
+    with pytest.raises(ValueError, match="lift.finger_force must be"):
+        load_config(TINY, {"lift": {"finger_force": -1.0}})
     with pytest.raises(ValueError, match="dof"):
         load_config(TINY, {"dof": 4})  # the mixture is 6-DoF
     with pytest.raises(ValueError, match="needs surface points"):
@@ -224,3 +240,22 @@ def test_surface_proposal_finds_positives_on_packed_scenes() -> None:
     cfg = load_config("packed_depth", {"camera": {"scale": 0.5}, "proposal": {"type": "surface"}})
     shard = generate_shard(cfg, (0, 4), 100)
     assert shard.counts["positives"] > 0
+
+
+@pytest.mark.parametrize("force", ["scene", 20.0])
+def test_lift_finger_force_reaches_every_lift_test(monkeypatch, force) -> None:
+    """lift.finger_force: the scene's latent, or the configured force, is what each lift test closes with."""
+    import bayesgrasp.sim.lift as lift
+
+    seen = []
+    real = lift.lift_test
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["finger_force"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lift, "lift_test", spy)
+    cfg = load_config(TINY, {"lift": {"finger_force": force}})
+    data = generate_scene_data(cfg, 3, 4)
+    want = json.loads(data.scene_json)["finger_torque"] if force == "scene" else 20.0
+    assert len(seen) == 4 and all(f == pytest.approx(want) for f in seen)

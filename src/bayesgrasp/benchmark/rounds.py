@@ -85,7 +85,8 @@ class RoundConfig:
         scene: ``"packed"`` or ``"pile"``.
         n_objects: objects requested per round (a packed round may hold fewer).
         object_set: object set name or folder (``bayesgrasp.sim.get_object_set``);
-            the evaluation default is the held-out ``random_urdfs_test``.
+            None (the default) = the protocol's test set of the scene kind
+            (``vgn_packed_test`` / ``vgn_pile_test``, read from the shared folder).
         views: ``"side"`` (GIGA's single side view) or ``"six"`` (VGN's six views).
         noise: ``"none"`` or ``"dex"`` (GIGA's depth noise, drawn per view and attempt).
         image_scale: render at this fraction of 640 x 480 (1.0 for the protocol).
@@ -96,7 +97,7 @@ class RoundConfig:
 
     scene: str = "packed"
     n_objects: int = 5
-    object_set: str = "random_urdfs_test"
+    object_set: str | None = None
     views: str = "side"
     noise: str = "none"
     image_scale: float = 1.0
@@ -107,6 +108,10 @@ class RoundConfig:
     def __post_init__(self) -> None:
         if self.scene not in ("packed", "pile"):
             raise ValueError(f"scene must be 'packed' or 'pile', got {self.scene!r}")
+        if self.object_set is None:
+            object.__setattr__(self, "object_set", f"vgn_{self.scene}_test")
+        elif not isinstance(self.object_set, str) or not self.object_set:
+            raise ValueError(f"object_set must be a set name or a folder, got {self.object_set!r}")
         if self.views not in ("side", "six"):
             raise ValueError(f"views must be 'side' or 'six', got {self.views!r}")
         if self.noise not in ("none", "dex"):

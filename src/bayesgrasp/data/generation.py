@@ -82,7 +82,8 @@ __all__ = [
 ]
 
 #: Names of the configurations shipped in ``bayesgrasp/configs``.
-SHIPPED_CONFIGS = ("single_depth", "single_tsdf", "packed_depth", "occupancy", "grasp4_packed", "grasp6_packed")
+SHIPPED_CONFIGS = ("single_depth", "single_tsdf", "packed_depth", "occupancy", "grasp4_packed", "grasp6_packed",
+                   "grasp4_vgn_packed", "grasp6_vgn_packed", "grasp4_vgn_pile", "grasp6_vgn_pile")
 
 # Streams of derive_seed: fixed forever, or old datasets stop being reproducible.
 _STREAM_NOISE, _STREAM_CLOUD, _STREAM_OCC, _STREAM_GRASPS, _STREAM_VIEWS = 1, 2, 3, 4, 5
@@ -100,7 +101,7 @@ _DEFAULTS: dict[str, Any] = {
     "tsdf": None,
     "occupancy": None,
     "proposal": {"type": "uniform"},
-    "lift": {"early_exit": True, "abort_on_contact": True},
+    "lift": {"early_exit": True, "abort_on_contact": True, "closing": "position", "finger_force": "scene"},
 }
 
 
@@ -127,19 +128,46 @@ def load_config(config: str | Path | Mapping[str, Any], overrides: Mapping[str, 
     Args:
         config: a shipped name (:data:`SHIPPED_CONFIGS`), a JSON file path, or a mapping.
         overrides: nested values merged on top (e.g. ``{"camera": {"scale": 0.1}}``).
+
+    Raises:
+        ValueError: an unknown name, or a bad configuration; for a file the
+            message starts with the file's path and gives the line and column of
+            a JSON syntax error, or the entry that is wrong.
     """
+    source = None  # the file, for messages
     if isinstance(config, Mapping):
         raw = dict(config)
     elif isinstance(config, (str, Path)) and str(config) in SHIPPED_CONFIGS:
         raw = json.loads(resources.files("bayesgrasp").joinpath("configs", f"{config}.json").read_text())
     elif isinstance(config, (str, Path)) and Path(config).is_file():
-        raw = json.loads(Path(config).read_text())
+        source = Path(config)
+        try:
+            raw = json.loads(source.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"config file {source}: invalid JSON at line {err.lineno}, column {err.colno}: "
+                             f"{err.msg}") from err
+        except UnicodeDecodeError as err:
+            raise ValueError(f"config file {source}: not UTF-8 text ({err})") from err
     else:
         raise ValueError(f"config must be one of {SHIPPED_CONFIGS} or a JSON file, got {str(config)!r}")
-    cfg = _merge(_DEFAULTS, raw)
-    if overrides:
-        cfg = _merge(cfg, overrides)
-    validate_config(cfg)
+    where = f"config file {source}: " if source is not None else ""
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"{where}config must be a JSON object, got {type(raw).__name__}")
+    for key, value in raw.items():
+        # Sections are objects (null switches the optional ones off); validate_config reads inside them.
+        if key in ("scene", "camera", "proposal", "lift") and not isinstance(value, Mapping):
+            raise ValueError(f"{where}config {key} must be a JSON object, got {value!r}")
+        if key in ("point_cloud", "tsdf", "occupancy") and not (value is None or isinstance(value, Mapping)):
+            raise ValueError(f"{where}config {key} must be a JSON object or null, got {value!r}")
+    try:
+        cfg = _merge(_DEFAULTS, raw)
+        if overrides:
+            cfg = _merge(cfg, overrides)
+        validate_config(cfg)
+    except (ValueError, TypeError, KeyError, AttributeError) as err:
+        if source is None:
+            raise
+        raise ValueError(f"{where}{err}") from err
     return cfg
 
 
@@ -159,6 +187,15 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise ValueError(f"config gripper must be 'panda' or 'three_finger', got {cfg['gripper']!r}")
     if cfg["dof"] not in (4, 6):
         raise ValueError(f"config dof must be 4 or 6, got {cfg['dof']!r}")
+    from bayesgrasp.sim.gripper import CLOSINGS
+
+    if cfg["lift"].get("closing", "position") not in CLOSINGS:
+        raise ValueError(f"config lift.closing must be one of {CLOSINGS}, got {cfg['lift'].get('closing')!r}")
+    force = cfg["lift"].get("finger_force", "scene")
+    if force != "scene" and not (isinstance(force, (int, float)) and not isinstance(force, bool)
+                                 and math.isfinite(force) and force > 0):
+        raise ValueError(f"config lift.finger_force must be 'scene' (the scene's latent) or a force > 0 (N), "
+                         f"got {force!r}")
     if cfg["renderer"] not in ("tiny", "egl", "auto"):
         raise ValueError(f"config renderer must be tiny, egl or auto, got {cfg['renderer']!r}")
     if cfg["depth_noise"] not in (None, "dex"):
@@ -222,10 +259,10 @@ def _views(cfg: Mapping[str, Any], seed: int) -> list[np.ndarray]:
     return list(random_views(derive_seed(seed, _STREAM_VIEWS), int(views["random"])))
 
 
-def _gripper_spec(name: str):
+def _gripper_spec(name: str, closing: str = "position"):
     from bayesgrasp.sim.gripper import PandaHand, ThreeFingerHand
 
-    return PandaHand() if name == "panda" else ThreeFingerHand()
+    return PandaHand(closing=closing) if name == "panda" else ThreeFingerHand()
 
 
 def reason_names() -> tuple[str, ...]:
@@ -440,7 +477,7 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         timings["proposal"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        gripper = Gripper(world, _gripper_spec(cfg["gripper"]))
+        gripper = Gripper(world, _gripper_spec(cfg["gripper"], cfg["lift"].get("closing", "position")))
         reasons = reason_names()
         pos = batch.position.numpy()
         quat = batch.quat_xyzw.numpy()
@@ -450,9 +487,12 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         valid_rows = np.ones(n, bool)
         steps = np.zeros(n, np.int32)
         lift_cfg = cfg["lift"]
+        # "scene": the scene's finger-torque latent (the earlier configs); a number: that force (N).
+        force_cfg = lift_cfg.get("finger_force", "scene")
+        finger_force = record.finger_torque if force_cfg == "scene" else float(force_cfg)
         for i in range(n):
             T = pose_to_matrix(pos[i], quat[i] / np.linalg.norm(quat[i]))
-            r = lift_test(world, gripper, T, finger_force=record.finger_torque,
+            r = lift_test(world, gripper, T, finger_force=finger_force,
                           early_exit=bool(lift_cfg.get("early_exit", True)),
                           abort_on_contact=bool(lift_cfg.get("abort_on_contact", True)))
             label[i], width[i], reason[i] = r.label, r.width, reasons.index(r.reason)
