@@ -259,3 +259,21 @@ def test_lift_finger_force_reaches_every_lift_test(monkeypatch, force) -> None:
     data = generate_scene_data(cfg, 3, 4)
     want = json.loads(data.scene_json)["finger_torque"] if force == "scene" else 20.0
     assert len(seen) == 4 and all(f == pytest.approx(want) for f in seen)
+
+
+def test_point_cloud_table_estimate_removes_the_noisy_table_known_keeps_it() -> None:
+    """Dex noise scales each depth image by one Gamma draw, lifting or sinking the table by up to ~1 cm:
+    the default ("estimate", the planner's pipeline) fits the table and corrects the scale, so no table
+    point reaches the cloud; "known" (the earlier data) keeps table points whenever the table rose."""
+    with pytest.raises(ValueError, match="point_cloud.table must be"):
+        load_config(TINY, {"point_cloud": {"table": "guess"}})
+    low = {"estimate": [], "known": []}
+    for table in low:
+        cfg = load_config(TINY, {"depth_noise": "dex", "camera": {"scale": 0.5}, "point_cloud": {"table": table}})
+        for seed in range(6):
+            z = generate_scene_data(cfg, seed, 1).arrays["points"][:, 2]
+            low[table].append(float(np.mean(z < 0.065)))  # the table band: the table, or the blocks' feet
+    # Measured: estimate 0.13-0.35 (block sides), known 0.85-0.87 on the three seeds whose table rose.
+    assert max(low["estimate"]) < 0.5, low
+    assert sum(v > 0.8 for v in low["known"]) >= 2, low
+    assert all(e <= k + 1e-9 for e, k in zip(low["estimate"], low["known"])), low

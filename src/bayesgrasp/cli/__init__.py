@@ -37,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from bayesgrasp.data.lock import FolderLockedError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
@@ -44,11 +46,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, OSError) as err:
+    except (ValueError, TypeError, OSError, FolderLockedError) as err:
         # The one place library errors become messages: bad arguments and inputs
-        # (ValueError / TypeError, whose messages name the option, file or field)
-        # and files that cannot be read or written (OSError: FileNotFoundError,
-        # NotADirectoryError, PermissionError, ...) give one line and exit 2.
+        # (ValueError / TypeError, whose messages name the option, file or field),
+        # files that cannot be read or written (OSError: FileNotFoundError,
+        # NotADirectoryError, PermissionError, ...) and an output folder another
+        # run holds (FolderLockedError, for generate and snre alike) give one line and exit 2.
         print(f"bayesgrasp {args.command}: error: {err}", file=sys.stderr)
         return 2
 

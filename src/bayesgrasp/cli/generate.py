@@ -46,7 +46,6 @@ def run(args: argparse.Namespace) -> int:
 
     from bayesgrasp.cli._common import output_dir
     from bayesgrasp.data.generation import load_config
-    from bayesgrasp.data.lock import FolderLockedError
     from bayesgrasp.data.parallel import run_generation
 
     output_dir(args.out)
@@ -69,9 +68,6 @@ def run(args: argparse.Namespace) -> int:
             seed_offset=args.seed_offset, shard_size=args.shard_size, backend=args.backend, address=args.address,
             progress=progress,
         )
-    except FolderLockedError as err:  # a RuntimeError: the folder is busy, not a bad argument
-        print(f"bayesgrasp generate: error: {err}", file=sys.stderr)
-        return 2
     finally:
         bar.close()
     if summary.stale_lock is not None:

@@ -97,7 +97,7 @@ _DEFAULTS: dict[str, Any] = {
     "views": "side",
     "renderer": "tiny",
     "depth_noise": None,
-    "point_cloud": {"n_points": 2048, "voxel_size": 0.003, "normals_k": 16},
+    "point_cloud": {"n_points": 2048, "voxel_size": 0.003, "normals_k": 16, "table": "estimate"},
     "tsdf": None,
     "occupancy": None,
     "proposal": {"type": "uniform"},
@@ -221,6 +221,9 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     pc = cfg["point_cloud"]
     if pc is not None and int(pc.get("n_points", 0)) < 1:
         raise ValueError(f"config point_cloud.n_points must be >= 1, got {pc.get('n_points')!r}")
+    if pc is not None and pc.get("table", "estimate") not in ("estimate", "known"):
+        raise ValueError(f"config point_cloud.table must be 'estimate' (fit each view's table and correct its "
+                         f"depth scale, as the planner does) or 'known', got {pc.get('table')!r}")
 
 
 def _intrinsics(cam: Mapping[str, Any]):
@@ -361,15 +364,17 @@ class SceneData:
 
 def _point_cloud(cfg: Mapping[str, Any], depths: np.ndarray, K: np.ndarray, Ts: np.ndarray,
                  seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from bayesgrasp.perception import crop_box, depth_to_points, estimate_normals, remove_table, voxel_downsample
+    from bayesgrasp.perception import estimate_normals, voxel_downsample
     from bayesgrasp.perception.pointcloud import resample_points
+    from bayesgrasp.perception.table import table_points
 
     pc = cfg["point_cloud"]
+    # The planner's pipeline (planning.Observation.point_cloud): each view's table fitted and its
+    # depth scale corrected ("estimate"), or the known table height trusted ("known", the earlier data).
+    estimate = pc.get("table", "estimate") == "estimate"
     pts_all, nrm_all = [], []
     for d, T in zip(depths, Ts):
-        p = depth_to_points(d, K, T)
-        p, _ = crop_box(p)
-        p, _ = remove_table(p)
+        p, _ = table_points(d, K, T, estimate=estimate)
         if p.shape[0] == 0:
             continue
         p = voxel_downsample(p, float(pc.get("voxel_size", 0.003)))
