@@ -38,7 +38,7 @@ def test_report_recomputes_metrics_and_separates_published(tmp_path):
     text = write_report([tmp_path / "a", tmp_path / "b"], out)
     assert out.read_text() == text
     this_run = text.index("## This run (same scenes)")
-    published = text.index("## Published (other simulators and object sets; anchors, not comparable)")
+    published = text.index("## Published (same object sets, other simulator builds and scenes; anchors)")
     assert this_run < published
     body = text[this_run:published]
     row_a = next(line for line in body.splitlines() if line.startswith("| a |"))

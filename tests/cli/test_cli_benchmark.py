@@ -45,7 +45,7 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, capsys):
     text = report.read_text()
     assert "### packed-side-none" in text and "| occupancy4 | 1 | 2 |" in text
     assert "GIGA (60^3 queries)" in text and "Seed, 6-DoF SNRE" in text
-    assert text.index("This run (same scenes)") < text.index("anchors, not comparable")
+    assert text.index("This run (same scenes)") < text.index("## Published (same object sets")
 
 
 @pytest.fixture(scope="module")

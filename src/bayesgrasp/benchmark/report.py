@@ -10,9 +10,10 @@ and writes one Markdown document with two clearly separated tables:
   :func:`~bayesgrasp.benchmark.metrics.summarize`. The report checks that the
   planners of one setting played the same scenes (the same ``(seed, round)``
   list with the same scene seeds) and says so, or says which differ;
-- **published (other simulators and object sets; anchors, not comparable)**:
+- **published (same object sets, other simulator builds and scenes)**:
   :data:`PUBLISHED`, the figures gathered in ``docs/clutter-protocol.md``
-  (GPD, VGN, GIGA, GIGA 60^3, the seed's 4-DoF and 6-DoF methods).
+  (VGN's own six-view figure, GPD, VGN, GIGA, IGD, EquiIGD in GIGA's setting,
+  the seed's 4-DoF and 6-DoF methods).
 """
 
 from __future__ import annotations
@@ -51,18 +52,28 @@ class PublishedResult:
 
 _NA = float("nan")
 _GIGA = "GIGA (Jiang et al., RSS 2021), 100 rounds x seeds 0-4"
-_SEED = "seed thesis, Ch. 9/10"
+_SEED = "seed thesis, Ch. 9/10 (its own simulator and objects)"
+_VGN = "VGN (Breyer et al., CoRL 2020), threshold 0.95"
+_EQUI = "Song et al. 2025 (EquiIGD), arXiv 2507.18847"
+_SIDE_DEX = "packed, side view + dex noise"
+_PILE_DEX = "pile, side view + dex noise"
 
-#: Published figures of the clutter protocol (docs/clutter-protocol.md): 5 objects, 100 rounds a seed.
+#: Published figures of the clutter protocol (docs/clutter-protocol.md): 5 objects, 100 rounds a seed,
+#: on the standard object sets the benchmark now uses (``vgn_packed_test`` / ``vgn_pile_test``),
+#: measured in other builds of VGN's simulator; GIGA's setting is the side view with dex noise.
 PUBLISHED: tuple[PublishedResult, ...] = (
-    PublishedResult("GPD", "packed, single side view", 35.4, 1.9, 30.7, 2.0, _GIGA),
-    PublishedResult("VGN (retrained single view)", "packed, single side view", 74.5, 1.3, 79.2, 2.3, _GIGA),
-    PublishedResult("GIGA", "packed, single side view", 83.5, 2.4, 84.3, 2.2, _GIGA),
-    PublishedResult("GIGA (60^3 queries)", "packed, single side view", 87.9, 3.0, 86.0, 3.2, _GIGA),
+    PublishedResult("VGN (public code)", "packed, six views, no noise", 91.5, _NA, 79.0, _NA, _VGN),
+    PublishedResult("GPD", _SIDE_DEX, 35.4, 1.9, 30.7, 2.0, _GIGA),
+    PublishedResult("VGN (retrained single view)", _SIDE_DEX, 74.5, 1.3, 79.2, 2.3, _GIGA),
+    PublishedResult("GIGA", _SIDE_DEX, 83.5, 2.4, 84.3, 2.2, _GIGA),
+    PublishedResult("GIGA (60^3 queries)", _SIDE_DEX, 87.9, 3.0, 86.0, 3.2, _GIGA),
+    PublishedResult("IGD (re-run)", _SIDE_DEX, 92.9, _NA, 86.7, _NA, _EQUI),
+    PublishedResult("EquiIGD", _SIDE_DEX, 97.4, _NA, 91.4, _NA, _EQUI),
     PublishedResult("Seed, 4-DoF", "packed, single side view", 91.1, _NA, 77.0, _NA, _SEED),
     PublishedResult("Seed, 6-DoF SNRE", "packed, single side view", 79.71, _NA, 58.56, _NA, _SEED),
-    PublishedResult("VGN", "pile, single side view", 60.7, _NA, 44.0, _NA, _GIGA),
-    PublishedResult("GIGA", "pile, single side view", 69.8, _NA, 51.1, _NA, _GIGA),
+    PublishedResult("VGN (retrained single view)", _PILE_DEX, 60.7, _NA, 44.0, _NA, _GIGA),
+    PublishedResult("GIGA", _PILE_DEX, 69.8, _NA, 51.1, _NA, _GIGA),
+    PublishedResult("EquiIGD", _PILE_DEX, 78.6, _NA, 78.0, _NA, _EQUI),
 )
 
 
@@ -167,11 +178,12 @@ def render_report(runs: Sequence[RunResult], *, title: str = "Clutter removal be
                 "with identical scene seeds."
             )
         lines.append("")
-    lines += ["## Published (other simulators and object sets; anchors, not comparable)", ""]
+    lines += ["## Published (same object sets, other simulator builds and scenes; anchors)", ""]
     lines.append(
-        "From docs/clutter-protocol.md: 5 objects a round, 100 rounds a seed, other simulators and "
-        "object meshes (YCB, KIT, BigBIRD, Kappler et al.) that are not used here. They anchor the "
-        "orders of magnitude only; they are not results on the scenes above."
+        "From docs/clutter-protocol.md: 5 objects a round, 100 rounds a seed, on the standard VGN / "
+        "GIGA object sets (the benchmark's default sets), but in the authors' builds of VGN's "
+        "simulator, on their own random scenes and with their grasp-selection rules. They are the "
+        "figures to stand beside; only the rows above were played on identical scenes."
     )
     lines.append("")
     lines.append("| method | setting | GSR (%) | DR (%) | source |")
