@@ -60,7 +60,7 @@ def test_one_held_out_scene_end_to_end_and_resume(bench, tmp_path, capsys):
     pytest.importorskip("pybullet")
     from bayesgrasp.benchmark.rounds import scene_seed
     from bayesgrasp.models import load_default_occupancy
-    from bayesgrasp.nre.checkpoint import save
+    from bayesgrasp.models.checkpoint import save
     from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
     from bayesgrasp.planning.posterior import GraspModel
 

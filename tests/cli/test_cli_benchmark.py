@@ -52,7 +52,7 @@ def test_benchmark_runs_resumes_and_reports(tmp_path, capsys):
 def tiny_grasp_model6(tmp_path_factory):
     """An untrained 6-DoF GraspModel (shipped occupancy, 2 tiny ratio members) saved as a checkpoint stem."""
     from bayesgrasp.models import load_default_occupancy
-    from bayesgrasp.nre.checkpoint import save
+    from bayesgrasp.models.checkpoint import save
     from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
     from bayesgrasp.planning.posterior import GraspModel
 

@@ -25,7 +25,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 def _save_model(path, dof):
     from bayesgrasp.models import load_default_occupancy
-    from bayesgrasp.nre import checkpoint
+    from bayesgrasp.models import checkpoint
     from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
     from bayesgrasp.planning.posterior import GraspModel
 

@@ -259,7 +259,7 @@ def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int
 def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_high(tmp_path) -> None:
     from bayesgrasp.data.proposals import MixtureProposal, OccupancyPriorProposal, RatioPosteriorProposal
     from bayesgrasp.models import load_default_occupancy
-    from bayesgrasp.nre import checkpoint
+    from bayesgrasp.models import checkpoint
     from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
     from bayesgrasp.planning.posterior import GraspModel
 

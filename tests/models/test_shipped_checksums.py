@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from bayesgrasp import models
-from bayesgrasp.nre import checkpoint
-from bayesgrasp.nre.checkpoint import CheckpointError
+from bayesgrasp.models import checkpoint
+from bayesgrasp.models.checkpoint import CheckpointError
 
 
 def _copy(name: str, folder: Path) -> Path:

@@ -13,8 +13,8 @@ import pytest
 import torch
 from torch import nn
 
-from bayesgrasp.nre import checkpoint
-from bayesgrasp.nre.checkpoint import CheckpointError, load, register_checkpointable, save
+from bayesgrasp.models import checkpoint
+from bayesgrasp.models.checkpoint import CheckpointError, load, register_checkpointable, save
 from bayesgrasp.nre.embeddings import AngleS1, BoxScale, IdentityEmbedding, ProductEmbedding, r3s3_embedding
 from bayesgrasp.nre.ensembles import RatioEnsemble
 from bayesgrasp.nre.estimators import RatioEstimator
@@ -301,7 +301,7 @@ def test_a_nested_module_spec_is_held_to_the_list_too(tmp_path) -> None:
 
 
 def test_registry_lists_every_decorated_class_and_nothing_else() -> None:
-    from bayesgrasp.nre import registry
+    from bayesgrasp.models import registry
 
     src = Path(checkpoint.__file__).resolve().parents[1]
     decorated: dict[str, str] = {}
@@ -328,7 +328,7 @@ def test_a_listed_name_cannot_be_taken_by_another_class() -> None:
 
 def test_checkpoint_imports_no_estimator_module() -> None:
     # checkpoint <-> embeddings/ensembles/estimators was an import cycle; the registry imports lazily.
-    for module in (checkpoint, sys.modules["bayesgrasp.nre.registry"]):
+    for module in (checkpoint, sys.modules["bayesgrasp.models.registry"]):
         tree = ast.parse(Path(module.__file__).read_text())
         imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}

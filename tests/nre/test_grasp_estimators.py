@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from bayesgrasp.nre import checkpoint
+from bayesgrasp.models import checkpoint
 from bayesgrasp.nre.ensembles import RatioEnsemble
 from bayesgrasp.nre.grasp_estimators import (
     GraspRatioEstimator,

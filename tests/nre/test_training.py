@@ -9,7 +9,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-from bayesgrasp.nre.checkpoint import load
+from bayesgrasp.models.checkpoint import load
 from bayesgrasp.nre.estimators import RatioEstimator
 from bayesgrasp.nre.losses import NRELoss
 from bayesgrasp.nre.training import TrainingHistory, fit

@@ -268,7 +268,7 @@ def test_synthetic_scenes_are_consistent() -> None:
 
 
 def test_checkpoint_round_trip(tmp_path) -> None:
-    checkpoint = pytest.importorskip("bayesgrasp.nre.checkpoint")
+    checkpoint = pytest.importorskip("bayesgrasp.models.checkpoint")
     net = ConvOccupancyNetwork(**SMALL, tsdf_resolution=4, init_seed=8)
     with torch.no_grad():
         for p in net.parameters():

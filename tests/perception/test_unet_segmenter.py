@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from bayesgrasp.nre import checkpoint
+from bayesgrasp.models import checkpoint
 from bayesgrasp.perception.unet_segmenter import (
     SegmentationData,
     UNetSegmenter,

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from bayesgrasp import models
-from bayesgrasp.nre.checkpoint import CheckpointError
+from bayesgrasp.models.checkpoint import CheckpointError
 from bayesgrasp.planning import Observation, plan
 
 pytest.importorskip("pybullet")

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from bayesgrasp.distributions.occupancy_prior import OccupancyGraspPrior, OccupancyPointPrior, smooth_box_log_occupancy
-from bayesgrasp.nre import checkpoint
+from bayesgrasp.models import checkpoint
 from bayesgrasp.nre.estimators import RatioEstimator
 from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble, planes_to_tensor
 from bayesgrasp.nre.losses import LabelledNRELoss

@@ -13,7 +13,7 @@ from bayesgrasp.data.dataset import GraspDataset
 from bayesgrasp.data.generation import load_config
 from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.models import load_default_occupancy
-from bayesgrasp.nre import checkpoint
+from bayesgrasp.models import checkpoint
 from bayesgrasp.planning.posterior import GraspModel
 from bayesgrasp.planning.sequential import component_rates, round_config
 from bayesgrasp.planning.training import (

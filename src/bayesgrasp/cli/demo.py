@@ -53,7 +53,7 @@ def demo_noise_seed(scene_seed: int) -> int:
 
 
 def _sha256(path: Path) -> str:
-    from bayesgrasp.nre.checkpoint import _sha256 as file_sha256
+    from bayesgrasp.models.checkpoint import _sha256 as file_sha256
 
     return file_sha256(path)
 
@@ -62,7 +62,7 @@ def load_model(stem: str | Path | None, dof: int) -> tuple[Any, dict[str, Any]]:
     """The grasp model to plan with and its provenance ``{"path", "sha256"}``.
 
     Args:
-        stem: a checkpoint stem written by :func:`bayesgrasp.nre.checkpoint.save`
+        stem: a checkpoint stem written by :func:`bayesgrasp.models.checkpoint.save`
             (``STEM.pt`` + ``STEM.json``; a trailing ``.pt``/``.json`` is
             accepted), or None for the shipped default of ``dof``.
         dof: 4 or 6; the model's DoF must match.

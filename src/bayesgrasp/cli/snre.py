@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     from bayesgrasp.data.generation import load_config
     from bayesgrasp.data.parallel import run_generation
-    from bayesgrasp.nre import checkpoint
+    from bayesgrasp.models import checkpoint
     from bayesgrasp.planning.sequential import component_rates, round_config
     from bayesgrasp.planning.training import (
         GraspTrainingConfig,

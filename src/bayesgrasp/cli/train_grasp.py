@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from bayesgrasp.nre import checkpoint
+    from bayesgrasp.models import checkpoint
     from bayesgrasp.planning.training import (
         GraspTrainingConfig,
         prepare_scenes,

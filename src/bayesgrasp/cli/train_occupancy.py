@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from bayesgrasp.cli._common import output_stem
-    from bayesgrasp.perception.occupancy_training import EngineOccupancyData, train_occupancy_on_engine
+    from bayesgrasp.planning.occupancy_training import EngineOccupancyData, train_occupancy_on_engine
 
     output_stem(args.out)
     if args.threads < 1:

@@ -722,7 +722,7 @@ class RatioPosteriorProposal(Proposal):
         if self._model is None:
             import hashlib
 
-            from bayesgrasp.nre import checkpoint
+            from bayesgrasp.models import checkpoint
 
             if self.sha256 is not None:
                 from pathlib import Path

@@ -1,4 +1,11 @@
-"""Shipped model checkpoints (package data), verified before use.
+"""How networks are stored, and the ones bayesgrasp ships (package data), verified before use.
+
+This is the lowest layer of the package (docs/ARCHITECTURE.md): it imports no
+other subpackage, so that every layer can save and load.
+:mod:`~bayesgrasp.models.checkpoint` is the checkpoint format (a state dict and
+a JSON that rebuilds the module); :mod:`~bayesgrasp.models.registry` is the
+explicit list of classes a checkpoint may name, imported by name when a
+checkpoint names one.
 
 ``occupancy_default.pt``/``.json``: the default convolutional occupancy network
 (:class:`~bayesgrasp.perception.occupancy.ConvOccupancyNetwork`, float32),
@@ -10,9 +17,9 @@ Every shipped model is pinned twice in this module: the sha256 of its ``.pt``
 (``DEFAULT_*_SHA256``) and the checksum of its ``.json`` (``DEFAULT_*_CHECKSUM``,
 :data:`SHIPPED_CHECKSUMS`), which covers the class, the config (planning
 parameters included) and the weights' hash (see
-:func:`bayesgrasp.nre.checkpoint.content_checksum`).  The loaders here refuse a
+:func:`bayesgrasp.models.checkpoint.content_checksum`).  The loaders here refuse a
 file that differs from either pin, and so does
-:func:`bayesgrasp.nre.checkpoint.load` for any checkpoint in this folder.
+:func:`bayesgrasp.models.checkpoint.load` for any checkpoint in this folder.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import hashlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the network module imports torch: keep this package light
+if TYPE_CHECKING:  # type names only: this package imports no other subpackage at run time
     from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
     from bayesgrasp.planning.posterior import GraspModel
 
@@ -46,7 +53,7 @@ DEFAULT_OCCUPANCY_STEM: Path = MODELS_DIR / "occupancy_default"
 """Stem of the default occupancy checkpoint (``.pt`` weights, ``.json`` metadata)."""
 DEFAULT_OCCUPANCY_SHA256: str = "1394b600fbbd1934afbb969a935471216affd8417e728a6011684ee126b15f2f"
 """sha256 of ``occupancy_default.pt``, pinned here so that replacing both the
-weights and their JSON (whose own checksum ``nre.checkpoint.load`` verifies) is
+weights and their JSON (whose own checksum ``models.checkpoint.load`` verifies) is
 still caught."""
 DEFAULT_OCCUPANCY_CHECKSUM: str = "d0c6e54b87144181a143d830eaa801327226a11a5b8ae3a4406fc8824a254520"
 """Checksum of ``occupancy_default.json`` (its ``checksum`` field: class, config and weights' sha256)."""
@@ -61,20 +68,19 @@ def load_default_occupancy() -> ConvOccupancyNetwork:
 
     Raises:
         FileNotFoundError: the checkpoint files are missing.
-        bayesgrasp.nre.checkpoint.CheckpointError: the weights' sha256 differs
+        bayesgrasp.models.checkpoint.CheckpointError: the weights' sha256 differs
             from :data:`DEFAULT_OCCUPANCY_SHA256` or from the JSON's record, or
             the JSON was edited (its checksum differs from
             :data:`DEFAULT_OCCUPANCY_CHECKSUM` or from its content).
     """
-    from bayesgrasp.nre.checkpoint import CheckpointError, load
-    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+    from bayesgrasp.models.checkpoint import CheckpointError, load
 
     pt = DEFAULT_OCCUPANCY_STEM.with_name(DEFAULT_OCCUPANCY_STEM.name + ".pt")
     if not pt.is_file():
         raise FileNotFoundError(f"the shipped occupancy checkpoint {pt} is missing")
     _verify_shipped(DEFAULT_OCCUPANCY_STEM, DEFAULT_OCCUPANCY_SHA256, DEFAULT_OCCUPANCY_CHECKSUM)
     net = load(DEFAULT_OCCUPANCY_STEM)
-    if not isinstance(net, ConvOccupancyNetwork):
+    if not _instance_of(net, "ConvOccupancyNetwork"):
         raise CheckpointError(f"{DEFAULT_OCCUPANCY_STEM}.json describes {type(net).__name__}, "
                               "not a ConvOccupancyNetwork")
     return net.eval()
@@ -109,6 +115,19 @@ def pinned_checksum(json_path: str | Path) -> str | None:
     return SHIPPED_CHECKSUMS.get(path.name) if in_models_dir else None
 
 
+def _instance_of(obj: object, name: str) -> bool:
+    """``isinstance(obj, C)`` for the class ``C`` registered as checkpoint class ``name``.
+
+    Looked up in the checkpoint registry rather than imported, so that this
+    package imports no other subpackage of bayesgrasp (the registry imports a
+    listed class's module when a checkpoint names it).
+    """
+    from bayesgrasp.models.checkpoint import REGISTRY
+
+    cls = REGISTRY.get(name)
+    return cls is not None and isinstance(obj, cls)
+
+
 def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
     """Check ``stem.pt`` against ``weights_sha256`` and ``stem.json`` against ``checksum``.
 
@@ -116,7 +135,7 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
         CheckpointError: either differs (the message names the file), or the
             JSON's content does not match its own checksum.
     """
-    from bayesgrasp.nre.checkpoint import CheckpointError, read_metadata
+    from bayesgrasp.models.checkpoint import CheckpointError, read_metadata
 
     pt = stem.with_name(stem.name + ".pt")
     digest = hashlib.sha256(pt.read_bytes()).hexdigest()
@@ -150,14 +169,13 @@ def load_default_grasp_model(dof: int = 4) -> GraspModel:
 
     Raises:
         FileNotFoundError: this build ships no model of that DoF.
-        bayesgrasp.nre.checkpoint.CheckpointError: the weights' sha256 differs
+        bayesgrasp.models.checkpoint.CheckpointError: the weights' sha256 differs
             from :data:`DEFAULT_GRASP_SHA256` or from the JSON's record, or the
             JSON was edited (its checksum differs from
             :data:`DEFAULT_GRASP_CHECKSUM` or from its content, e.g. a changed
             ``max_opening``).
     """
-    from bayesgrasp.nre.checkpoint import CheckpointError, load
-    from bayesgrasp.planning.posterior import GraspModel
+    from bayesgrasp.models.checkpoint import CheckpointError, load
 
     stem = default_grasp_stem(dof)
     pt = stem.with_name(stem.name + ".pt")
@@ -165,7 +183,7 @@ def load_default_grasp_model(dof: int = 4) -> GraspModel:
         raise FileNotFoundError(f"no shipped {dof}-DoF grasp model ({pt})")
     _verify_shipped(stem, DEFAULT_GRASP_SHA256[dof], DEFAULT_GRASP_CHECKSUM[dof])
     model = load(stem)
-    if not isinstance(model, GraspModel):
+    if not _instance_of(model, "GraspModel"):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a GraspModel")
     return model.eval()
 
@@ -176,7 +194,7 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
 
     Args:
         dof: 4 or 6; the model's DoF must match.
-        stem: a checkpoint written by ``bayesgrasp.nre.checkpoint.save`` (a trailing
+        stem: a checkpoint written by ``bayesgrasp.models.checkpoint.save`` (a trailing
             ``.pt``/``.json`` is accepted); None for :func:`load_default_grasp_model`.
         option, dof_option: the command-line flags to name in error messages.
 
@@ -194,8 +212,7 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
             return load_default_grasp_model(dof)
         except FileNotFoundError as err:
             raise FileNotFoundError(f"{err}; train one or pass {option} STEM (a GraspModel checkpoint)") from None
-    from bayesgrasp.nre.checkpoint import load
-    from bayesgrasp.planning.posterior import GraspModel
+    from bayesgrasp.models.checkpoint import load
 
     base = Path(stem)
     if base.suffix in (".pt", ".json"):
@@ -204,7 +221,7 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     if missing:
         raise FileNotFoundError(f"{option} {stem}: checkpoint file(s) not found: {', '.join(missing)}")
     model = load(base)  # verifies the JSON against its checksum and the weights against its sha256
-    if not isinstance(model, GraspModel):
+    if not _instance_of(model, "GraspModel"):
         raise TypeError(f"{option} {stem} holds a {type(model).__name__}, not a GraspModel")
     if int(model.dof) != dof:
         hint = f"; pass {dof_option} {model.dof}" if dof_option else ""

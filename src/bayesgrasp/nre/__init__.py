@@ -5,10 +5,10 @@ An estimator maps ``(theta, x)`` to ``log r = log p(theta | x) / p(theta)``
 :mod:`~bayesgrasp.nre.embeddings`); a loss module wraps it for training
 (:mod:`~bayesgrasp.nre.losses`); :mod:`~bayesgrasp.nre.ensembles` combines
 several; :mod:`~bayesgrasp.nre.training` fits them and
-:mod:`~bayesgrasp.nre.checkpoint` saves and rebuilds them.
+:mod:`~bayesgrasp.models.checkpoint` saves and rebuilds them.
 """
 
-from bayesgrasp.nre.checkpoint import (
+from bayesgrasp.models.checkpoint import (
     REGISTRY,
     CheckpointError,
     load,

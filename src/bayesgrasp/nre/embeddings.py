@@ -3,7 +3,7 @@
 Every embedding is an ``nn.Module`` mapping ``(*, in_features) ->
 (*, out_features)`` and exposes both sizes as attributes, which is how
 :class:`~bayesgrasp.nre.estimators.RatioEstimator` sizes its MLP.  All are
-differentiable and registered for :mod:`bayesgrasp.nre.checkpoint`.
+differentiable and registered for :mod:`bayesgrasp.models.checkpoint`.
 
 Why embed at all: a unit quaternion and its negative are the same rotation,
 so a network fed raw ``q`` must learn that symmetry; the rotation matrix has it
@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
-from bayesgrasp.nre.checkpoint import (
+from bayesgrasp.models.checkpoint import (
     module_from_config,
     module_to_config,
     register_checkpointable,

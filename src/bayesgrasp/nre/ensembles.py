@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from bayesgrasp._checks import check_last_dim, check_tensor
-from bayesgrasp.nre.checkpoint import (
+from bayesgrasp.models.checkpoint import (
     module_from_config,
     module_to_config,
     register_checkpointable,

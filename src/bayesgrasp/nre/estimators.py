@@ -21,7 +21,7 @@ from torch import nn
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
 from bayesgrasp.rng import SeedLike, torch_generator
-from bayesgrasp.nre.checkpoint import (
+from bayesgrasp.models.checkpoint import (
     module_from_config,
     module_to_config,
     register_checkpointable,

@@ -51,7 +51,7 @@ from torch import nn
 from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
 from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET, grasp_point
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
-from bayesgrasp.nre.checkpoint import register_checkpointable
+from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.nre.ensembles import RatioEnsemble
 from bayesgrasp.perception.features import local_features_s1, local_features_s3
 from bayesgrasp.perception.occupancy import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes

@@ -11,7 +11,7 @@ Checkpointing (``checkpoint_path=stem``), written atomically after every epoch:
 - ``<stem>.last.pt``: everything needed to resume (weights, optimizer and
   scheduler state, history, best weights, the loaders' generator states);
 - ``<stem>.best.pt`` (+ ``<stem>.best.json`` when the estimator is a
-  registered checkpointable, so :func:`bayesgrasp.nre.checkpoint.load` can
+  registered checkpointable, so :func:`bayesgrasp.models.checkpoint.load` can
   rebuild it): the estimator with the best monitored loss.
 
 ``fit(..., resume=True)`` continues from ``<stem>.last.pt``; with the same
@@ -34,7 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from bayesgrasp.nre import checkpoint as _ckpt
+from bayesgrasp.models import checkpoint as _ckpt
 
 ProgressFn = Callable[[int, float, float], None]
 """progress(epoch, train_loss, val_loss); val_loss is NaN without a val loader."""

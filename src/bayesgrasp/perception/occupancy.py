@@ -57,6 +57,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_positive, check_shape, check_tensor
+from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.rng import NumpySeedLike, SeedLike, numpy_rng, torch_generator
 
 __all__ = [
@@ -546,15 +547,7 @@ class OccupancyDecoder(nn.Module):
         return self.forward_features(planes.sample_normalized(u), u)
 
 
-def _register(name: str) -> Callable[[type[nn.Module]], type[nn.Module]]:
-    try:
-        from bayesgrasp.nre.checkpoint import register_checkpointable
-    except ImportError:  # the checkpoint module is optional for perception
-        return lambda cls: cls
-    return register_checkpointable(name)
-
-
-@_register("ConvOccupancyNetwork")
+@register_checkpointable("ConvOccupancyNetwork")
 class ConvOccupancyNetwork(nn.Module):
     """Convolutional occupancy network: p(o = 1 | x, P) = sigmoid(decoder(encoder(P), x)).
 

@@ -51,8 +51,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from bayesgrasp.nre.checkpoint import load as load_checkpoint
-from bayesgrasp.nre.checkpoint import register_checkpointable
+from bayesgrasp.models.checkpoint import load as load_checkpoint
+from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.perception.depth import validate_depth
 from bayesgrasp.rng import NumpySeedLike, SeedLike, numpy_rng, torch_generator
 
@@ -570,7 +570,7 @@ def default_checkpoint_path() -> Path:
 
 
 def load_default_segmenter() -> UNetSegmenter:
-    """The shipped checkpoint, checksum-verified by :func:`bayesgrasp.nre.checkpoint.load`."""
+    """The shipped checkpoint, checksum-verified by :func:`bayesgrasp.models.checkpoint.load`."""
     model = load_checkpoint(default_checkpoint_path())
     if not isinstance(model, UNetSegmenter):
         raise TypeError(f"the shipped segmenter checkpoint holds a {type(model).__name__}")
@@ -608,7 +608,7 @@ def reproduce_default_checkpoint(
     and torch build.  Returns a summary with the checkpoint's sha256, the
     number of images and the render / train wall times (s).
     """
-    from bayesgrasp.nre.checkpoint import read_metadata, save
+    from bayesgrasp.models.checkpoint import read_metadata, save
 
     r = dict(DEFAULT_RECIPE if recipe is None else recipe)
     t0 = time.perf_counter()

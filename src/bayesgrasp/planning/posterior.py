@@ -100,7 +100,7 @@ from bayesgrasp.distributions.occupancy_prior import (
 )
 from bayesgrasp.geometry.manifolds import Manifold
 from bayesgrasp.inference.posterior import Posterior
-from bayesgrasp.nre.checkpoint import (
+from bayesgrasp.models.checkpoint import (
     module_from_config,
     module_to_config,
     register_checkpointable,

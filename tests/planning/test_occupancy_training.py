@@ -13,9 +13,9 @@ import torch
 from bayesgrasp.cli import main
 from bayesgrasp.data.generation import load_config
 from bayesgrasp.data.parallel import run_generation
-from bayesgrasp.nre.checkpoint import CheckpointError, load
+from bayesgrasp.models.checkpoint import CheckpointError, load
 from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, SyntheticOccupancyData, occupancy_iou
-from bayesgrasp.perception.occupancy_training import (
+from bayesgrasp.planning.occupancy_training import (
     EngineOccupancyData,
     evaluate_occupancy,
     train_occupancy_on_engine,

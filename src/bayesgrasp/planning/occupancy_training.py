@@ -7,7 +7,7 @@ ground-truth occupancy samples ``occ_points (Q, 3)`` / ``occ_labels (Q,)``
 the simulator's inside tests).  This module turns such folders into
 ``(points, queries, labels)`` items for :func:`~bayesgrasp.perception.occupancy.train_occupancy`,
 trains with a held-out validation set, checkpoints through
-:func:`bayesgrasp.nre.checkpoint.save`, and scores IoU at threshold 0.5 next
+:func:`bayesgrasp.models.checkpoint.save`, and scores IoU at threshold 0.5 next
 to the trivial all-occupied and all-free predictions.
 
 Reproducibility: the data are a pure function of the generation seeds, the
@@ -261,7 +261,7 @@ def train_occupancy_on_engine(
         validation: held-out scenes, whose seeds must be disjoint from the
             training seeds (ValueError otherwise).
         out: checkpoint stem: writes ``<out>.pt``/``<out>.json`` with
-            :func:`bayesgrasp.nre.checkpoint.save`, and ``<out>.train.json``
+            :func:`bayesgrasp.models.checkpoint.save`, and ``<out>.train.json``
             with the training budget, data seeds and scores.
         net_config: keyword arguments of :class:`ConvOccupancyNetwork`
             (``init_seed`` defaults to ``seed``).
@@ -322,7 +322,7 @@ def train_occupancy_on_engine(
                                 for s, e in history]
     written = None
     if out is not None:
-        from bayesgrasp.nre.checkpoint import atomic_write, save
+        from bayesgrasp.models.checkpoint import atomic_write, save
 
         written = save(net, out)
         report["sha256"] = json.loads(written[1].read_text())["sha256"]
