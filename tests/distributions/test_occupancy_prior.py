@@ -15,6 +15,7 @@ from bayesgrasp.distributions.occupancy_prior import (
     PANDA_FINGERTIP_OFFSET,
     OccupancyGraspPrior,
     OccupancyPointPrior,
+    PriorExhaustedError,
     grasp_point,
     network_log_occupancy,
     smooth_box_log_occupancy,
@@ -121,8 +122,19 @@ def test_rejection_refuses_occupancy_above_one():
 
 def test_rejection_gives_up_with_a_clear_message():
     prior = OccupancyPointPrior(lambda x: torch.full(x.shape[:1], -40.0, dtype=x.dtype), LOW, HIGH)
-    with pytest.raises(RuntimeError, match="max_proposals"):
+    with pytest.raises(PriorExhaustedError, match="max_proposals") as err:
         prior.sample_rejection(10, generator=0, max_proposals=20_000)
+    assert isinstance(err.value, RuntimeError)  # what callers caught before it had a type of its own
+    assert err.value.accepted == 0 and err.value.proposed >= 20_000
+
+
+def test_only_the_typed_error_means_nothing_to_grasp():
+    from bayesgrasp.planning.observation import EmptyObservationError
+    from bayesgrasp.planning.planner import prior_exhausted
+
+    empty = prior_exhausted(PriorExhaustedError("rejection sampling accepted 0 of 9", accepted=0, proposed=9))
+    assert isinstance(empty, EmptyObservationError) and empty.reason == "no_occupancy"
+    assert prior_exhausted(RuntimeError("rejection sampling accepted 0 of 9")) is None  # the text alone is not it
 
 
 def test_hmc_agrees_with_rejection_and_grid(l_prior):

@@ -44,6 +44,7 @@ from bayesgrasp.distributions.occupancy_prior import (
     PANDA_FINGERTIP_OFFSET,
     OccupancyGraspPrior,
     OccupancyPointPrior,
+    PriorExhaustedError,
     grasp_point,
     network_log_occupancy,
 )
@@ -180,11 +181,8 @@ class PriorSamplingPlanner:
                 c = prior.point_prior.sample_rejection(
                     self.n_samples, generator=self.generator, max_proposals=self.max_proposals
                 ).samples
-            except RuntimeError as err:
-                empty = prior_exhausted(err)
-                if empty is None:
-                    raise
-                raise empty from err
+            except PriorExhaustedError as err:
+                raise prior_exhausted(err) from err
             q = prior.orientation.sample((self.n_samples,), generator=self.generator).to(c.dtype)
             offset = grasp_point(torch.cat([torch.zeros_like(c), q], dim=-1), self.fingertip_offset)
             h = torch.cat([c - offset, q], dim=-1)

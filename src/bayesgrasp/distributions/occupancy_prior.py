@@ -64,6 +64,7 @@ from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
     "PANDA_FINGERTIP_OFFSET",
+    "PriorExhaustedError",
     "LogOccupancy",
     "RejectionResult",
     "PriorHMCResult",
@@ -78,6 +79,20 @@ __all__ = [
 PANDA_FINGERTIP_OFFSET: float = 0.05
 """Distance (m) along the grasp frame's +z from the Panda TCP (palm centre) to
 the closed fingertip pads (``PandaHand.finger_depth``)."""
+
+
+
+class PriorExhaustedError(RuntimeError):
+    """The rejection sampler gave up: the occupancy is (almost) zero everywhere, the prior finds no matter.
+
+    A RuntimeError, as before it had a type of its own; ``accepted`` and
+    ``proposed`` are the counts when it stopped.
+    """
+
+    def __init__(self, message: str, *, accepted: int, proposed: int) -> None:
+        super().__init__(message)
+        self.accepted, self.proposed = int(accepted), int(proposed)
+
 
 LogOccupancy = Callable[[torch.Tensor], torch.Tensor]
 """log p(o = 1 | x, P): points (N, 3) -> (N,), every value <= 0."""
@@ -344,9 +359,9 @@ class OccupancyPointPrior(Distribution):
         """``n`` exact draws by rejection from the uniform box (bound M = 1).
 
         Raises:
-            RuntimeError: more than ``max_proposals`` proposals were needed
-                (the occupancy is nearly zero everywhere); the message gives
-                the acceptance seen so far.
+            PriorExhaustedError: more than ``max_proposals`` proposals were
+                needed (the occupancy is nearly zero everywhere); the message
+                gives the acceptance seen so far.
         """
         _check_int(n, "n", 1)
         _check_int(batch_size, "batch_size", 1)
@@ -358,9 +373,10 @@ class OccupancyPointPrior(Distribution):
         with torch.no_grad():
             while n_kept < n:
                 if proposed >= max_proposals:
-                    raise RuntimeError(
+                    raise PriorExhaustedError(
                         f"rejection sampling accepted {n_kept} of {proposed} proposals "
-                        f"(rate {n_kept / max(proposed, 1):.2e}); raise max_proposals or use sample_hmc"
+                        f"(rate {n_kept / max(proposed, 1):.2e}); raise max_proposals or use sample_hmc",
+                        accepted=n_kept, proposed=proposed,
                     )
                 x = self.box.sample((batch_size,), generator=g)
                 u = torch.rand(batch_size, generator=g, dtype=torch.float64)

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
 from bayesgrasp.geometry.rotations import (
     quat_xyzw_angle,
     quat_xyzw_to_matrix,
@@ -77,11 +78,12 @@ def prior_exhausted(err: BaseException) -> EmptyObservationError | None:
     """The typed "nothing to grasp" error for the occupancy prior's rejection sampler giving up.
 
     :meth:`~bayesgrasp.distributions.occupancy_prior.OccupancyPointPrior.sample_rejection`
-    raises a plain RuntimeError when the occupancy is (almost) zero everywhere; this
-    is the one place that recognises it (callers re-raise the returned error
-    ``from err``). Returns None for any other error.
+    raises :class:`~bayesgrasp.distributions.occupancy_prior.PriorExhaustedError` when the
+    occupancy is (almost) zero everywhere; this turns it into the planner's
+    observation-level error (callers re-raise the returned error ``from err``).
+    Returns None for any other error.
     """
-    if isinstance(err, RuntimeError) and "rejection sampling" in str(err):
+    if isinstance(err, PriorExhaustedError):
         return EmptyObservationError(
             f"nothing to grasp: the occupancy network sees (almost) no matter, the grasp prior cannot be sampled ({err})",
             reason="no_occupancy",
@@ -299,11 +301,8 @@ def plan_posterior(
     t = time.perf_counter()
     try:
         theta0 = post.sample_prior(n_prior, generator=g)
-    except RuntimeError as err:
-        empty = prior_exhausted(err)
-        if empty is None:
-            raise
-        raise empty from err
+    except PriorExhaustedError as err:
+        raise prior_exhausted(err) from err
     with torch.no_grad():
         log_r1 = posterior.log_ratio(theta0, 1.0)
         # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
