@@ -8,8 +8,8 @@ import numpy as np
 import pybullet
 import pytest
 
+from bayesgrasp.geometry.hand import PANDA_COLLISION_MARGIN
 from bayesgrasp.sim.gripper import (
-    PANDA_COLLISION_MARGIN,
     TF_DISTAL_LIMIT,
     TF_PROXIMAL_LIMIT,
     TF_SPREAD,

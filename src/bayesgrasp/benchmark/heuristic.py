@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
+from bayesgrasp.geometry.hand import PANDA_FINGER_DEPTH, PANDA_FINGER_HALF_WIDTH, PANDA_MAX_OPENING
 from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, as_points, voxel_downsample
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
@@ -42,13 +43,16 @@ class HandGeometry:
     Fingers: boxes at ``|y|`` in ``[opening / 2, opening / 2 + finger_thickness]``,
     ``|x| <= finger_half_width``, ``z`` in ``[0, finger_depth]``. Palm (hand body):
     ``|x| <= palm_half_x``, ``|y| <= palm_half_y``, ``z`` in ``[-palm_height, 0]``.
-    Defaults approximate the Franka Panda hand (0.08 m opening, 0.05 m fingers).
+    Defaults approximate the Franka Panda hand (0.08 m opening, 0.05 m fingers):
+    opening, finger depth and finger half-width are those of
+    :mod:`bayesgrasp.geometry.hand` (the simulated hand's); the finger thickness
+    and the palm box are this planner's own collision approximation.
     """
 
-    max_opening: float = 0.08
-    finger_depth: float = 0.05
+    max_opening: float = PANDA_MAX_OPENING
+    finger_depth: float = PANDA_FINGER_DEPTH
     finger_thickness: float = 0.012
-    finger_half_width: float = 0.011
+    finger_half_width: float = PANDA_FINGER_HALF_WIDTH
     palm_half_x: float = 0.032
     palm_half_y: float = 0.105
     palm_height: float = 0.065

@@ -48,6 +48,7 @@ from bayesgrasp.distributions.occupancy_prior import (
     grasp_point,
     network_log_occupancy,
 )
+from bayesgrasp.geometry.hand import PANDA_MAX_OPENING
 from bayesgrasp.geometry.rotations import s1_to_top_down_quat_xyzw
 from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, N_POINTS
 from bayesgrasp.rng import torch_generator
@@ -61,7 +62,7 @@ __all__ = [
 ]
 
 #: Opening requested for every sampled grasp (the lift test spawns the Panda hand fully open).
-MAX_OPENING: float = 0.08
+MAX_OPENING: float = PANDA_MAX_OPENING
 
 
 def _check_int(value: object, name: str, minimum: int) -> int:

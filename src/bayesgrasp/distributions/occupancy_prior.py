@@ -58,6 +58,7 @@ from torch.distributions import Distribution, constraints
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_positive, check_tensor
 from bayesgrasp.distributions.uniform import UniformBox, UniformSphere
+from bayesgrasp.geometry.hand import PANDA_FINGER_DEPTH
 from bayesgrasp.geometry.manifolds import Euclidean, Manifold, R3S1, R3S3
 from bayesgrasp.geometry.rotations import quat_xyzw_rotate
 from bayesgrasp.rng import SeedLike, torch_generator
@@ -76,9 +77,10 @@ __all__ = [
     "grasp_point",
 ]
 
-PANDA_FINGERTIP_OFFSET: float = 0.05
+PANDA_FINGERTIP_OFFSET: float = PANDA_FINGER_DEPTH
 """Distance (m) along the grasp frame's +z from the Panda TCP (palm centre) to
-the closed fingertip pads (``PandaHand.finger_depth``)."""
+the closed fingertip pads (:data:`bayesgrasp.geometry.hand.PANDA_FINGER_DEPTH`,
+``PandaHand.finger_depth``)."""
 
 
 

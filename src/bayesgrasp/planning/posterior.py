@@ -98,6 +98,7 @@ from bayesgrasp.distributions.occupancy_prior import (
     OccupancyPointPrior,
     network_log_occupancy,
 )
+from bayesgrasp.geometry.hand import PANDA_MAX_OPENING
 from bayesgrasp.geometry.manifolds import Manifold
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.models.checkpoint import (
@@ -144,7 +145,7 @@ class GraspModel(nn.Module):
         prior_high: Sequence[float] = CROP_HIGH,
         fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
         n_points: int = N_POINTS,
-        max_opening: float = 0.08,
+        max_opening: float = PANDA_MAX_OPENING,
         success_rate: float | None = None,
     ) -> None:
         super().__init__()
@@ -254,7 +255,7 @@ class GraspPosterior:
         dof: int,
         *,
         T_world_workspace: np.ndarray | None = None,
-        max_opening: float = 0.08,
+        max_opening: float = PANDA_MAX_OPENING,
         labelled: bool = True,
         success_rate: float | None = None,
         points: torch.Tensor | None = None,

@@ -40,6 +40,14 @@ import numpy as np
 import pybullet
 import pybullet_data
 
+from bayesgrasp.geometry.hand import (
+    PANDA_FINGER_BASE_Z,
+    PANDA_FINGER_DEPTH,
+    PANDA_FINGER_HALF_WIDTH,
+    PANDA_FINGER_LENGTH,
+    PANDA_MAX_OPENING,
+    PANDA_PALM_Z,
+)
 from bayesgrasp.sim.world import World
 
 #: Controllers a :class:`GripperSpec` may name.
@@ -259,17 +267,8 @@ class GripperSpec:
 
 
 # ----------------------------------------------------------------------- Panda
-#: Panda finger joint origin above the flange, and finger length (pybullet_data meshes).
-PANDA_FINGER_BASE_Z = 0.0584
-PANDA_FINGER_LENGTH = 0.0538
-#: Half the finger's width along x (mesh bounds +-0.0105).
-PANDA_FINGER_HALF_WIDTH = 0.0105
-#: Lowest face of the palm (hand mesh max z), flange frame.
-PANDA_PALM_Z = 0.0660
-#: PyBullet's convex hulls of the Panda meshes stand ~1.1 mm proud of the
-#: mesh (measured with ray tests): the pads' collision faces are at
-#: +-(0.04 - 0.0011) when open and a held object of width w reads w + 2.2 mm.
-PANDA_COLLISION_MARGIN = 0.0011
+# The hand's numbers (finger base and length, half-width, palm face, collision
+# margin, opening, finger depth) live in bayesgrasp.geometry.hand.
 
 
 class PandaHand(GripperSpec):
@@ -294,16 +293,16 @@ class PandaHand(GripperSpec):
     """
 
     def __init__(self, *, finger_force: float = 20.0, closing: str = "position") -> None:
-        tcp_z = PANDA_FINGER_BASE_Z + PANDA_FINGER_LENGTH - 0.05
-        half_open = 0.04
+        tcp_z = PANDA_FINGER_BASE_Z + PANDA_FINGER_LENGTH - PANDA_FINGER_DEPTH
+        half_open = PANDA_MAX_OPENING / 2
         lo = (-PANDA_FINGER_HALF_WIDTH, -half_open, PANDA_PALM_Z - tcp_z)
-        hi = (PANDA_FINGER_HALF_WIDTH, half_open, 0.05)
+        hi = (PANDA_FINGER_HALF_WIDTH, half_open, PANDA_FINGER_DEPTH)
         super().__init__(
             name="panda",
             urdf=_asset("panda_hand.urdf"),
             T_flange_tcp=translation((0.0, 0.0, tcp_z)),
             max_opening=2 * half_open,
-            finger_depth=0.05,
+            finger_depth=PANDA_FINGER_DEPTH,
             controller="parallel_jaw",
             grasp_types=("parallel",),
             closing_boxes={"parallel": ClosingBox.from_bounds(lo, hi)},

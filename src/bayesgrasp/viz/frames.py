@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from bayesgrasp.geometry.hand import PANDA_FINGER_DEPTH, PANDA_MAX_OPENING
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -36,10 +38,8 @@ __all__ = [
     "PANDA_FINGER_DEPTH",
 ]
 
-#: Franka Panda hand (clutter protocol): distance between open fingers, metres.
-PANDA_MAX_OPENING = 0.08
-#: Franka Panda hand: fingertip z in the grasp frame, metres.
-PANDA_FINGER_DEPTH = 0.05
+# PANDA_MAX_OPENING (distance between the open fingers) and PANDA_FINGER_DEPTH
+# (fingertip z in the grasp frame): the hand's numbers from bayesgrasp.geometry.hand.
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
