@@ -22,9 +22,19 @@ The clutter benchmark's standard sets (VGN / GIGA packed and pile, train and
 test: :data:`STANDARD_SETS`, e.g. ``vgn_packed_test``) are third-party data read
 where they lie (the shared folder, :mod:`bayesgrasp._shared`), never shipped.
 
-Meshes (``.obj`` / ``.stl``) in a folder get a URDF generated once, with a
-convex decomposition by ``pybullet.vhacd``, cached under the cache directory
-(``$BAYESGRASP_CACHE`` or ``~/.cache/bayesgrasp``) by content hash.
+Meshes (OBJ, STL, PLY, GLB / GLTF, read by trimesh) in a folder get a URDF
+generated once (:func:`mesh_to_urdf`), cached under the cache directory
+(``$BAYESGRASP_CACHE`` or ``~/.cache/bayesgrasp``) by content hash and settings:
+geometry in metres (the folder's ``objects.json`` states the unit, e.g.
+``{"units": "mm"}``; a mesh clearly not in metres is refused without it), a
+convex decomposition (``pybullet.vhacd`` by default, CoACD as an option), and
+the mass, centre of mass and inertia of the solid at scale 1.  Such a URDF is
+marked (:data:`SOLID_MARKER`) so that :meth:`~bayesgrasp.sim.world.World.load_urdf`
+makes its mass follow ``scale**3`` and its inertia ``scale**5``: PyBullet's
+``globalScaling`` scales the geometry and the centre of mass but not the mass.
+The scale is applied at load rather than baked into per-scale URDFs because
+scenes multiply the base scale by a random factor at every placement.  URDFs
+written by hand (random_urdfs, the standard sets) keep their masses as written.
 """
 
 from __future__ import annotations
@@ -53,7 +63,6 @@ RANDOM_URDFS_BASE_SCALE = 0.6
 #: Density of generated objects (blocks, meshes), kg/m^3: light wood / plastic.
 DENSITY = 400.0
 
-_MESH_SUFFIXES = (".obj", ".stl")
 _SPLIT_FILE = "random_urdfs_split.json"
 
 
@@ -128,40 +137,32 @@ class ObjectSet:
         name: str | None = None,
         cache: str | os.PathLike[str] | None = None,
     ) -> ObjectSet:
-        """Every URDF / OBJ / STL file under ``path`` (recursively), sorted by path.
+        """Every URDF and mesh (OBJ, STL, PLY, GLB / GLTF) under ``path`` (recursively), sorted by path.
 
         Per-object scales come from an optional ``scales.json`` in ``path``
-        (``{"name": scale}``, names are file stems), multiplied by ``scale``.
-        A mesh gets a generated URDF (VHACD collision, uniform density) in
-        ``cache`` (default :func:`cache_dir`), keyed by its content hash.
+        (``{"name": scale}``, names are file stems) and / or the ``"scale"``
+        of an object in an optional ``objects.json`` (:func:`read_folder_metadata`:
+        the folder's unit, density, decomposition, and per-object scale, unit,
+        density and mass), multiplied by ``scale``.  A mesh gets a generated URDF
+        (:func:`mesh_to_urdf`: geometry in metres, mass and inertia of the solid)
+        in ``cache`` (default :func:`cache_dir`), keyed by its content and settings.
 
         Raises:
             FileNotFoundError: ``path`` is not a folder.
             FileNotFoundError / ValueError: a URDF that is not well-formed or names a
                 missing mesh (:func:`bayesgrasp.sim.world.check_urdf`).
-            ValueError: nothing to load, a bad ``scales.json`` (the message gives
-                the line and column, or the entry), or a bad mesh (:class:`MeshError`,
-                from :func:`mesh_to_urdf`, naming the file).
+            ValueError: nothing to load, a bad ``scales.json`` / ``objects.json`` (the
+                message gives the line and column, or the entry), or a bad mesh
+                (:class:`MeshError`, from :func:`mesh_to_urdf`, naming the file; a mesh
+                clearly not in metres whose folder does not state its unit is one).
         """
         root = Path(path)
         if not root.is_dir():
             raise FileNotFoundError(f"path: no folder at {root}")
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be finite and > 0, got {scale!r}")
-        scales: dict[str, float] = {}
-        scales_file = root / "scales.json"
-        if scales_file.is_file():
-            try:
-                raw = json.loads(scales_file.read_text())
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{scales_file}: invalid JSON at line {err.lineno}, column {err.colno}: "
-                                 f"{err.msg}") from err
-            if not isinstance(raw, dict):
-                raise ValueError(f"{scales_file} must hold a JSON object {{name: scale}}, got {type(raw).__name__}")
-            for k, v in raw.items():
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                    raise ValueError(f"{scales_file}: scale of {k!r} must be a number > 0, got {v!r}")
-                scales[str(k)] = float(v)
+        scales = _read_scales(root / "scales.json")
+        meta = read_folder_metadata(root)
         urdfs = sorted(root.rglob("*.urdf"))
         # Meshes a URDF refers to are its geometry, not objects of their own.
         referenced = {
@@ -172,26 +173,208 @@ class ObjectSet:
         meshes = sorted(
             m
             for m in root.rglob("*")
-            if m.suffix.lower() in _MESH_SUFFIXES
+            if m.suffix.lower() in MESH_SUFFIXES
+            and m.is_file()
             and m.resolve() not in referenced
-            and "_vhacd" not in m.stem
+            and not any(f"_{d}" in m.stem for d in DECOMPOSITIONS)
         )
+        stems = {f.stem for f in urdfs} | {m.stem for m in meshes}
+        for source, names in (("scales.json", scales), ("objects.json", meta.objects)):
+            unknown = sorted(set(names) - stems)
+            if unknown:
+                raise ValueError(f"{root / source} names {unknown}, which {'is' if len(unknown) == 1 else 'are'} "
+                                 f"not the stem of any URDF or mesh file under {root}")
+        for n, o in meta.objects.items():
+            if o.scale is not None and n in scales:
+                raise ValueError(f"{root}: the scale of {n!r} is given twice, in scales.json and objects.json; "
+                                 "keep one")
+
+        def base_scale(stem: str) -> float:
+            o = meta.objects.get(stem)
+            own = o.scale if o is not None and o.scale is not None else scales.get(stem, 1.0)
+            return scale * own
+
         cache_root = Path(cache) if cache is not None else cache_dir()
         entries = []
         from bayesgrasp.sim.world import check_urdf
 
         for f in urdfs:
             check_urdf(f)  # a garbage URDF or a missing mesh is named now, not mid-scene
-            entries.append(ObjectEntry(f.stem, f.resolve(), scale * scales.get(f.stem, 1.0)))
+            o = meta.objects.get(f.stem)
+            if o is not None and (o.units, o.density, o.mass, o.decomposition) != (None,) * 4:
+                raise ValueError(f"{root / 'objects.json'}: object {f.stem!r} is a URDF ({f}), which carries its "
+                                 "own units, mass and collision shapes: only 'scale' applies to it")
+            entries.append(ObjectEntry(f.stem, f.resolve(), base_scale(f.stem)))
         for m in meshes:
-            entries.append(
-                ObjectEntry(m.stem, mesh_to_urdf(m, cache_root), scale * scales.get(m.stem, 1.0))
+            o = meta.objects.get(m.stem, ObjectMetadata())
+            units = o.units or meta.units
+            s = base_scale(m.stem)
+            urdf = mesh_to_urdf(
+                m, cache_root, units=units, scale=s,
+                density=o.density if o.density is not None else (meta.density or DENSITY),
+                mass=o.mass,
+                decomposition=o.decomposition or meta.decomposition or DEFAULT_DECOMPOSITION,
+                folder_hint=root / "objects.json",
             )
+            entries.append(ObjectEntry(m.stem, urdf, s))
         if not entries:
-            raise ValueError(f"path: no .urdf, .obj or .stl files under {root}")
+            raise ValueError(f"path: no .urdf or mesh ({', '.join(MESH_SUFFIXES)}) files under {root}")
         return cls(name or root.name, entries)
 
 
+# ------------------------------------------------------------ folder metadata
+#: Length units a folder or object may state, in metres per unit.
+UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+#: Convex decompositions :func:`mesh_to_urdf` offers (``"coacd"`` needs ``pip install bayesgrasp[coacd]``).
+DECOMPOSITIONS: tuple[str, ...] = ("vhacd", "coacd")
+#: The default decomposition (docs/BENCHMARKS.md, "Bring your own objects (issue 19)"): on 12 meshes
+#: CoACD was more faithful (summed part volume 1.01 x the mesh against VHACD's 1.15, half the mean
+#: surface distance) but ~10x slower (median 3.2 s against 0.3 s, 30 s for a torus), and the lift
+#: labels agreed on 91% of 240 grasps.  VHACD stays the default because it ships with PyBullet
+#: (CoACD is an optional extra, and a default that changed with what is installed would change
+#: benchmark numbers silently); ``"decomposition": "coacd"`` in objects.json picks CoACD.
+DEFAULT_DECOMPOSITION = "vhacd"
+#: A mesh whose largest side (after its unit and scale) is outside this range, in metres, is refused
+#: unless its unit is stated: it is almost surely in millimetres (or another unit), not metres.
+PLAUSIBLE_SIZE = (0.001, 1.0)
+#: Mesh files read through trimesh.
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
+_FOLDER_KEYS = {"units", "density", "decomposition", "objects"}
+_OBJECT_KEYS = {"scale", "units", "density", "mass", "decomposition"}
+
+
+@dataclass(frozen=True)
+class ObjectMetadata:
+    """What ``objects.json`` says about one object (None: not stated, the folder's value applies).
+
+    Attributes:
+        scale: base scale (multiplies the mesh after its unit).
+        units: the mesh's length unit, a key of :data:`UNITS`.
+        density: kg/m^3.
+        mass: kg *at the object's base scale*; a scene's random size factor ``f``
+            makes it ``mass * f**3`` (the density implied by this mass is kept).
+        decomposition: one of :data:`DECOMPOSITIONS`.
+    """
+
+    scale: float | None = None
+    units: str | None = None
+    density: float | None = None
+    mass: float | None = None
+    decomposition: str | None = None
+
+
+@dataclass(frozen=True)
+class FolderMetadata:
+    """A folder's ``objects.json``: folder-wide ``units``, ``density``, ``decomposition`` and per-object entries."""
+
+    units: str | None = None
+    density: float | None = None
+    decomposition: str | None = None
+    objects: dict[str, ObjectMetadata] | None = None
+
+    def __post_init__(self) -> None:
+        if self.objects is None:
+            object.__setattr__(self, "objects", {})
+
+
+def _positive(value: object, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{where} must be a number > 0, got {value!r}")
+    return float(value)
+
+
+def _choice(value: object, options: Sequence[str], where: str) -> str:
+    if value not in options:
+        raise ValueError(f"{where} must be one of {list(options)}, got {value!r}")
+    return str(value)
+
+
+def _read_json(path: Path) -> object:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: invalid JSON at line {err.lineno}, column {err.colno}: {err.msg}") from err
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start}: {err.reason}), so not JSON") from None
+
+
+def _read_scales(path: Path) -> dict[str, float]:
+    # The historical format: {name: scale}; folder settings belong in objects.json.
+    if not path.is_file():
+        return {}
+    raw = _read_json(path)
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path} must hold a JSON object {{name: scale}}, got {type(raw).__name__}")
+    scales = {}
+    for k, v in raw.items():
+        if k in _FOLDER_KEYS and not isinstance(v, (int, float)):
+            raise ValueError(f"{path}: {k!r} is a folder setting, not an object: put it in objects.json beside it "
+                             f"(e.g. {{\"{k}\": {json.dumps(v)}}}); scales.json holds only {{name: scale}}")
+        scales[str(k)] = _positive(v, f"{path}: scale of {k!r}")
+    return scales
+
+
+def read_folder_metadata(path: str | os.PathLike[str]) -> FolderMetadata:
+    """Read ``objects.json`` in the folder ``path`` (an empty :class:`FolderMetadata` when absent).
+
+    The file is one JSON object, every key optional::
+
+        {"units": "mm", "density": 700, "decomposition": "vhacd",
+         "objects": {"mug": {"scale": 0.8, "density": 1100, "mass": 0.3, "units": "cm"}}}
+
+    ``units`` is a key of :data:`UNITS` (the unit the mesh files are written in), ``density``
+    kg/m^3 (default :data:`DENSITY`), ``decomposition`` one of :data:`DECOMPOSITIONS`; per object
+    (by file stem) the same plus ``scale`` (like ``scales.json``) and ``mass`` (kg at the
+    object's base scale, overriding the density).
+
+    Raises:
+        ValueError: invalid JSON (line and column), an unknown key, or a bad value; the message
+            names the file and the entry.
+    """
+    file = Path(path) / "objects.json"
+    if not file.is_file():
+        return FolderMetadata()
+    raw = _read_json(file)
+    if not isinstance(raw, dict):
+        raise ValueError(f"{file} must hold a JSON object, got {type(raw).__name__}")
+    unknown = sorted(set(raw) - _FOLDER_KEYS)
+    if unknown:
+        raise ValueError(f"{file}: unknown key(s) {unknown}; expected {sorted(_FOLDER_KEYS)}")
+
+    def settings(d: dict, where: str) -> dict:
+        out: dict = {}
+        if "units" in d:
+            out["units"] = _choice(d["units"], list(UNITS), f"{where}: units")
+        if "density" in d:
+            out["density"] = _positive(d["density"], f"{where}: density (kg/m^3)")
+        if "decomposition" in d:
+            out["decomposition"] = _choice(d["decomposition"], DECOMPOSITIONS, f"{where}: decomposition")
+        return out
+
+    objects: dict[str, ObjectMetadata] = {}
+    raw_objects = raw.get("objects", {})
+    if not isinstance(raw_objects, dict):
+        raise ValueError(f"{file}: 'objects' must be a JSON object {{name: {{...}}}}, got "
+                         f"{type(raw_objects).__name__}")
+    for name, d in raw_objects.items():
+        where = f"{file}: object {name!r}"
+        if not isinstance(d, dict):
+            raise ValueError(f"{where} must be a JSON object, got {type(d).__name__}")
+        bad = sorted(set(d) - _OBJECT_KEYS)
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {bad}; expected {sorted(_OBJECT_KEYS)}")
+        kw = settings(d, where)
+        if "scale" in d:
+            kw["scale"] = _positive(d["scale"], f"{where}: scale")
+        if "mass" in d:
+            kw["mass"] = _positive(d["mass"], f"{where}: mass (kg)")
+            if "density" in d:
+                raise ValueError(f"{where}: give a mass or a density, not both")
+        objects[str(name)] = ObjectMetadata(**kw)
+    return FolderMetadata(objects=objects, **settings(raw, str(file)))
+
+
+# ------------------------------------------------------------------- meshes
 @contextlib.contextmanager
 def _quiet_stdout() -> Iterator[None]:
     # VHACD writes its progress to the C-level stdout; the library never prints.
@@ -221,6 +404,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 def _inertial_xml(mass: float, ixx: float, iyy: float, izz: float, com: Sequence[float] = (0, 0, 0)) -> str:
+    # Blocks' URDF text (and so their cache paths, recorded in scenes) depends on this format: keep it.
     return (
         f'    <inertial>\n      <origin xyz="{com[0]:.6g} {com[1]:.6g} {com[2]:.6g}" rpy="0 0 0"/>\n'
         f'      <mass value="{mass:.6g}"/>\n'
@@ -229,10 +413,22 @@ def _inertial_xml(mass: float, ixx: float, iyy: float, izz: float, com: Sequence
     )
 
 
-def _urdf(name: str, inertial: str, visual_geom: str, collision_geom: str, rgba: Sequence[float]) -> str:
+def _solid_inertial_xml(mass: float, moments: Sequence[float], com: Sequence[float]) -> str:
+    # Full precision: the mass of a 5 cm cube must come back as 0.125 kg, not 0.125000 +- 5e-7.
+    return (
+        f'    <inertial>\n      <origin xyz="{com[0]:.12g} {com[1]:.12g} {com[2]:.12g}" rpy="0 0 0"/>\n'
+        f'      <mass value="{mass:.12g}"/>\n'
+        f'      <inertia ixx="{moments[0]:.12g}" ixy="0" ixz="0" iyy="{moments[1]:.12g}" iyz="0" '
+        f'izz="{moments[2]:.12g}"/>\n'
+        "    </inertial>\n"
+    )
+
+
+def _urdf(name: str, inertial: str, visual_geom: str, collision_geom: str, rgba: Sequence[float],
+          extra: str = "") -> str:
     color = " ".join(f"{c:.3f}" for c in rgba)
     return (
-        f'<?xml version="1.0"?>\n<robot name="{name}">\n  <link name="{name}_link">\n'
+        f'<?xml version="1.0"?>\n<robot name="{name}">\n{extra}  <link name="{name}_link">\n'
         '    <contact>\n      <lateral_friction value="1.0"/>\n'
         '      <rolling_friction value="0.0"/>\n    </contact>\n'
         f"{inertial}"
@@ -281,67 +477,368 @@ def _check_mesh(mesh_path: Path) -> None:
         )
 
 
-def mesh_to_urdf(mesh_path: str | os.PathLike[str], cache: str | os.PathLike[str] | None = None) -> Path:
+def check_mesh_units(mesh_path: str | os.PathLike[str], extent: float, *, units: str | None, scale: float = 1.0,
+                     folder_hint: str | os.PathLike[str] | None = None) -> None:
+    """Refuse a mesh that is clearly not in metres when its unit is not stated.
+
+    ``extent`` is the largest side of the mesh's bounding box in file units.  With ``units``
+    None the file is read as metres, and a largest side at ``scale`` outside
+    :data:`PLAUSIBLE_SIZE` (over a metre, or under a millimetre) is refused with a message that
+    names the file and suggests the unit or scale.  A stated unit is trusted.
+
+    Raises:
+        MeshError: the unit is not stated and the size is implausible.
+    """
+    if units is not None:
+        return
+    size = extent * scale
+    lo, hi = PLAUSIBLE_SIZE
+    if lo <= size <= hi:
+        return
+    where = (f'{{"units": "..."}} in {folder_hint}' if folder_hint is not None
+             else "units=... (or \"units\" in the folder's objects.json)")
+    guesses = [u for u in ("mm", "cm", "in") if 0.01 <= size * UNITS[u] <= 0.5]
+    if guesses:
+        u = guesses[0]
+        hint = (f"if it is in {'millimetres' if u == 'mm' else 'centimetres' if u == 'cm' else 'inches'}, state it "
+                f"with {where.replace('...', u)} (it would then be {size * UNITS[u]:.3g} m across), or scale it by "
+                f"{UNITS[u]:g} in scales.json")
+    else:
+        factor = 10.0 ** round(math.log10(0.1 / size))
+        hint = f"state its unit with {where}, or scale it by about {factor:g} in scales.json"
+    raise MeshError(
+        f"mesh_path: {mesh_path} is {size:.4g} m across at scale {scale:g} if read as metres, which is not a "
+        f"graspable object ({lo:g} to {hi:g} m expected): {hint}"
+    )
+
+
+def _load_solid(mesh_path: Path, factor: float):
+    """The mesh in metres, repaired where trimesh can; returns (mesh, watertight_as_read, repaired)."""
+    import trimesh
+
+    mesh = trimesh.load(str(mesh_path), force="mesh")
+    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise MeshError(f"mesh_path: {mesh_path} holds no faces once degenerate ones are removed")
+    mesh.apply_scale(factor)
+    watertight = bool(mesh.is_watertight)
+    repaired = False
+    if not watertight:
+        mesh.merge_vertices()
+        mesh.update_faces(mesh.nondegenerate_faces())
+        mesh.update_faces(mesh.unique_faces())
+        mesh.remove_unreferenced_vertices()
+        trimesh.repair.fill_holes(mesh)
+        trimesh.repair.fix_winding(mesh)
+        repaired = bool(mesh.is_watertight)
+    if mesh.is_watertight and mesh.volume < 0:
+        trimesh.repair.fix_inversion(mesh)
+    return mesh, watertight, repaired
+
+
+def _decompose(mesh, method: str, visual: Path, out: Path, mesh_path: Path) -> list:
+    """Convex parts of ``mesh`` by ``method``, written to ``out`` as one OBJ (one ``o`` group a part)."""
+    import trimesh
+
+    tmp = out.with_name(f".tmp_{os.getpid()}_{out.name}")
+    if method == "vhacd":
+        with _quiet_stdout():
+            pybullet.vhacd(str(visual), str(tmp), str(out.parent / f".vhacd_{os.getpid()}.log"), resolution=100000)
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise MeshError(f"mesh_path: VHACD failed on {mesh_path}")
+        parts = _obj_parts(tmp)
+    elif method == "coacd":
+        try:
+            import coacd
+        except ImportError as err:
+            raise MeshError(f"mesh_path: decomposition 'coacd' for {mesh_path} needs the coacd package "
+                            "(pip install 'bayesgrasp[coacd]')") from err
+        coacd.set_log_level("error")
+        result = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)), seed=0)
+        parts = [trimesh.Trimesh(np.asarray(v), np.asarray(f)) for v, f in result]
+        if not parts:
+            raise MeshError(f"mesh_path: CoACD returned no convex parts for {mesh_path}")
+        lines, base = [], 1
+        for i, p in enumerate(parts):
+            lines.append(f"o convex_{i}")
+            lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in p.vertices]
+            lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in p.faces]
+            base += len(p.vertices)
+        _atomic_write(tmp, ("\n".join(lines) + "\n").encode())
+    else:
+        raise ValueError(f"decomposition must be one of {DECOMPOSITIONS}, got {method!r}")
+    os.replace(tmp, out)
+    return parts
+
+
+def _obj_parts(path: Path) -> list:
+    """The convex parts of a decomposition OBJ (one ``o`` group each), as trimesh meshes."""
+    import trimesh
+
+    parts, verts, faces = [], [], []
+    offset = 0
+
+    def close() -> None:
+        nonlocal verts, faces, offset
+        if faces:
+            v = np.asarray(verts, dtype=np.float64)
+            f = np.asarray(faces, dtype=np.int64) - 1 - offset
+            parts.append(trimesh.Trimesh(v, f, process=False))
+        offset += len(verts)
+        verts, faces = [], []
+
+    for line in path.read_text().splitlines():
+        if line.startswith("o "):
+            close()
+        elif line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            faces.append([int(x.split("/")[0]) for x in line.split()[1:4]])
+    close()
+    return parts
+
+
+def _mass_properties(solid) -> tuple[float, np.ndarray, np.ndarray]:
+    """Volume (m^3), centre of mass (3,) and inertia tensor at density 1 about the COM (3, 3)."""
+    return float(solid.volume), np.asarray(solid.center_mass, dtype=np.float64), np.asarray(
+        solid.moment_inertia, dtype=np.float64)
+
+
+def _axis_inertia(inertia: np.ndarray) -> np.ndarray:
+    """The diagonal (3,) of an inertia tensor about the COM in the mesh's axes.
+
+    The inertial frame is kept parallel to the mesh's axes and the products of inertia are
+    dropped (zero for a mesh aligned with its principal axes, as symmetric CAD parts are):
+    PyBullet bounds a body whose inertial frame is rotated by a box around the rotated box,
+    so a principal-axes frame would make every AABB loose by up to ~40% and misplace
+    objects lowered onto the table by their AABB.
+    """
+    return np.maximum(np.diag(inertia).astype(np.float64), 0.0)
+
+
+@dataclass(frozen=True)
+class MeshInfo:
+    """What :func:`mesh_to_urdf` made of a mesh (stored beside the URDF; :func:`mesh_info`).
+
+    All lengths in metres at scale 1 (the mesh after its unit); ``mass`` (kg) and the
+    inertia follow ``scale**3`` and ``scale**5`` when the object is loaded at another scale.
+    """
+
+    source: str
+    units: str
+    unit_stated: bool
+    extents: tuple[float, float, float]
+    min_width: float
+    watertight: bool
+    repaired: bool
+    mass_from: str
+    volume: float
+    density: float
+    mass: float
+    center_of_mass: tuple[float, float, float]
+    decomposition: str
+    convex_parts: int
+    decomposition_seconds: float
+
+
+def mesh_info(urdf: str | os.PathLike[str]) -> MeshInfo | None:
+    """The :class:`MeshInfo` of a URDF generated by :func:`mesh_to_urdf` (None for any other URDF)."""
+    side = Path(urdf).with_suffix(".info.json")
+    if not side.is_file():
+        return None
+    d = json.loads(side.read_text())
+    for k in ("extents", "center_of_mass"):
+        d[k] = tuple(d[k])
+    return MeshInfo(**d)
+
+
+def _min_width(mesh) -> float:
+    # Smallest width of the convex hull over its face normals (an upper bound on its true minimum
+    # width, exact for boxes and prisms), never above the oriented bounding box's smallest side.
+    hull = mesh.convex_hull
+    proj = hull.vertices @ hull.face_normals.T
+    widths = proj.max(axis=0) - proj.min(axis=0)
+    return float(min(widths.min(), np.min(mesh.bounding_box_oriented.primitive.extents)))
+
+
+#: Bumped when generated URDFs change for the same inputs (part of the cache key).
+_MESH_URDF_VERSION = 2
+#: The element that marks a generated URDF whose mass and inertia follow the load scale
+#: (read by :meth:`bayesgrasp.sim.world.World.load_urdf`; PyBullet ignores unknown elements).
+SOLID_MARKER = '  <bayesgrasp mass_follows_scale="true"/>\n'
+
+
+def mesh_to_urdf(
+    mesh_path: str | os.PathLike[str],
+    cache: str | os.PathLike[str] | None = None,
+    *,
+    units: str | None = None,
+    scale: float = 1.0,
+    density: float = DENSITY,
+    mass: float | None = None,
+    decomposition: str = DEFAULT_DECOMPOSITION,
+    folder_hint: str | os.PathLike[str] | None = None,
+) -> Path:
     """Generate (once) a URDF for a mesh; return its path in the cache.
 
-    The collision geometry is a VHACD convex decomposition; mass and inertia
-    follow from :data:`DENSITY` (from the mesh volume when it is watertight,
-    else from its bounding box).  Keyed by the SHA-256 of the mesh bytes, so
-    an edited mesh gets a fresh URDF and an unchanged one is never redone.
+    The mesh (OBJ, STL, PLY, GLB / GLTF, read by trimesh) is converted to metres by ``units``
+    (a key of :data:`UNITS`; None reads it as metres after :func:`check_mesh_units` has
+    checked that its size at ``scale`` is plausible), repaired where trimesh can (merged
+    vertices, filled holes, consistent winding), and written with a convex decomposition
+    (``decomposition``: ``"vhacd"``, PyBullet's, or ``"coacd"``) as its collision geometry.
+
+    Mass, centre of mass and inertia (about the COM, in the mesh's axes: :func:`_axis_inertia`)
+    are those of the solid at scale 1 in metres: of the watertight (or repaired)
+    mesh, else of the union of its convex parts (what PyBullet simulates).  ``density``
+    is kg/m^3; ``mass`` (kg) overrides it and is the mass *at ``scale``*.  The URDF
+    carries :data:`SOLID_MARKER`, so :meth:`~bayesgrasp.sim.world.World.load_urdf` at
+    scale ``s`` sets mass ``m s^3`` and inertia ``I s^5`` (PyBullet's ``globalScaling``
+    scales geometry and the COM but leaves the mass as written).  Scaling at load, not
+    one URDF per scale, because scenes draw a random factor per placement.
+
+    Keyed by the SHA-256 of the mesh bytes and these settings, so an edited mesh or a
+    new setting gets a fresh URDF and an unchanged one is never redone.  What was made
+    (watertight, repaired, parts, ...) is in :func:`mesh_info`.
 
     Raises:
         FileNotFoundError: no file at ``mesh_path``.
+        ValueError: a bad ``units``, ``density``, ``mass``, ``scale`` or ``decomposition``.
         MeshError: the file is not a usable mesh (unreadable, no vertices or
-            faces, NaN / infinite vertices, a face index out of range), or
-            VHACD fails on it; the message names the file.
+            faces, NaN / infinite vertices, a face index out of range), clearly not in
+            metres with no unit stated, or the decomposition fails; the message names the file.
     """
+    import time
+
     import trimesh
 
     mesh_path = Path(mesh_path)
     if not mesh_path.is_file():
         raise FileNotFoundError(f"mesh_path: no file at {mesh_path}")
+    if units is not None:
+        _choice(units, list(UNITS), "units")
+    _positive(scale, "scale")
+    _positive(density, "density (kg/m^3)")
+    if mass is not None:
+        _positive(mass, "mass (kg)")
+    _choice(decomposition, DECOMPOSITIONS, "decomposition")
+    factor = UNITS[units] if units is not None else 1.0
+    mass1 = None if mass is None else mass / scale**3  # the mass at scale 1
     data = mesh_path.read_bytes()
-    digest = hashlib.sha256(data).hexdigest()[:16]
+    settings = json.dumps([_MESH_URDF_VERSION, factor, density, mass1, decomposition]).encode()
+    digest = hashlib.sha256(data + b"\0" + settings).hexdigest()[:16]
     out_dir = (Path(cache) if cache is not None else cache_dir()) / "meshes" / f"{mesh_path.stem}_{digest}"
     urdf_path = out_dir / f"{mesh_path.stem}.urdf"
-    if urdf_path.is_file():
+    if urdf_path.is_file() and urdf_path.with_suffix(".info.json").is_file():
+        if units is None:  # a cached entry still refuses a scale that makes it implausible
+            check_mesh_units(mesh_path, max(mesh_info(urdf_path).extents), units=None, scale=scale,
+                             folder_hint=folder_hint)
         return urdf_path.resolve()
     _check_mesh(mesh_path)
-    mesh = trimesh.load(str(mesh_path), force="mesh")
-    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
-        raise MeshError(f"mesh_path: {mesh_path} holds no faces once degenerate ones are removed")
+    mesh, watertight, repaired = _load_solid(mesh_path, factor)
+    check_mesh_units(mesh_path, float(np.max(mesh.extents)) / factor, units=units, scale=scale,
+                     folder_hint=folder_hint)
     out_dir.mkdir(parents=True, exist_ok=True)
     visual = out_dir / f"{mesh_path.stem}_visual.obj"
     _atomic_write(visual, mesh.export(file_type="obj").encode())
-    collision = out_dir / f"{mesh_path.stem}_vhacd.obj"
-    tmp_col = out_dir / f".tmp_{os.getpid()}_vhacd.obj"
-    with _quiet_stdout():
-        pybullet.vhacd(str(visual), str(tmp_col), str(out_dir / f".vhacd_{os.getpid()}.log"),
-                       resolution=100000)
-    if not tmp_col.is_file() or tmp_col.stat().st_size == 0:
-        raise MeshError(f"mesh_path: VHACD failed on {mesh_path}")
-    os.replace(tmp_col, collision)
+    collision = out_dir / f"{mesh_path.stem}_{decomposition}.obj"
+    t0 = time.perf_counter()
+    parts = _decompose(mesh, decomposition, visual, collision, mesh_path)
+    seconds = time.perf_counter() - t0
     if mesh.is_watertight and mesh.volume > 0:
-        mass = DENSITY * float(mesh.volume)
-        inertia = np.asarray(mesh.moment_inertia) * DENSITY
-        com = mesh.center_mass
-        ixx, iyy, izz = (float(inertia[i, i]) for i in range(3))
+        solid, mass_from = mesh, "mesh volume"
     else:
-        ext = mesh.bounding_box.extents
-        mass = DENSITY * float(np.prod(ext))
-        ixx = mass * (ext[1] ** 2 + ext[2] ** 2) / 12
-        iyy = mass * (ext[0] ** 2 + ext[2] ** 2) / 12
-        izz = mass * (ext[0] ** 2 + ext[1] ** 2) / 12
-        com = mesh.bounding_box.centroid
+        solid, mass_from = trimesh.util.concatenate([p.convex_hull for p in parts]), "convex parts"
+    volume, com, inertia1 = _mass_properties(solid)
+    if not volume > 0:
+        raise MeshError(f"mesh_path: {mesh_path} encloses no volume, even as convex parts")
+    rho = density if mass1 is None else mass1 / volume
+    m = rho * volume
+    moments = _axis_inertia(inertia1 * rho)
+    info = MeshInfo(
+        source=str(mesh_path.resolve()), units=units or "m", unit_stated=units is not None,
+        extents=tuple(float(e) for e in mesh.extents), min_width=_min_width(mesh), watertight=watertight,
+        repaired=repaired, mass_from=mass_from, volume=volume, density=rho, mass=m,
+        center_of_mass=tuple(float(c) for c in com), decomposition=decomposition, convex_parts=len(parts),
+        decomposition_seconds=seconds,
+    )
     text = _urdf(
         mesh_path.stem,
-        _inertial_xml(mass, ixx, iyy, izz, com),
+        _solid_inertial_xml(m, moments, com),
         f'<mesh filename="{visual.name}"/>',
         f'<mesh filename="{collision.name}"/>',
         (0.6, 0.6, 0.6, 1.0),
+        extra=SOLID_MARKER,
     )
+    _atomic_write(urdf_path.with_suffix(".info.json"), json.dumps(info.__dict__, indent=1).encode())
     _atomic_write(urdf_path, text.encode())
     return urdf_path.resolve()
+
+
+@dataclass(frozen=True)
+class ObjectReport:
+    """What one object of a set is, as PyBullet simulates it at its base scale (:func:`inspect_objects`).
+
+    Attributes:
+        name, urdf, scale: the entry.
+        size: (3,) metres: the mesh's bounding box for generated meshes, PyBullet's AABB (with
+            its collision margin) for hand-written URDFs.
+        min_width: metres: the narrowest the object gets across (convex hull widths for meshes,
+            the smallest AABB side for URDFs); it fits a hand whose opening is at least this.
+        mass: kg, read back from PyBullet (``getDynamicsInfo``) after loading at ``scale``.
+        watertight: the mesh as read (None for a hand-written URDF); ``repaired``: trimesh
+            closed it; ``mass_from``: ``"mesh volume"``, ``"convex parts"`` or ``"urdf"``.
+        convex_parts: collision shapes of the body.
+        decomposition: ``"vhacd"`` / ``"coacd"`` (None for a hand-written URDF).
+        units: the unit its file was read in (``"m"`` for URDFs).
+    """
+
+    name: str
+    urdf: str
+    scale: float
+    size: tuple[float, float, float]
+    min_width: float
+    mass: float
+    watertight: bool | None
+    repaired: bool
+    mass_from: str
+    convex_parts: int
+    decomposition: str | None
+    units: str
+
+    def fits(self, opening: float) -> bool:
+        """Whether the object fits a parallel-jaw opening of ``opening`` metres across its narrowest width."""
+        return self.min_width <= opening
+
+
+def inspect_objects(objects: ObjectSet) -> list[ObjectReport]:
+    """Load every object of ``objects`` at its base scale into a fresh world and report it."""
+    from bayesgrasp.sim.world import TABLE_HEIGHT, WORKSPACE_SIZE, World
+
+    reports = []
+    with World() as world:
+        for e in objects:
+            body = world.load_urdf(e.urdf, (WORKSPACE_SIZE / 2, WORKSPACE_SIZE / 2, TABLE_HEIGHT + 0.5),
+                                   scale=e.scale)
+            mass = float(pybullet.getDynamicsInfo(body, -1, physicsClientId=world.client)[0])
+            n_parts = len(pybullet.getCollisionShapeData(body, -1, physicsClientId=world.client))
+            info = mesh_info(e.urdf)
+            if info is not None:
+                size = tuple(float(x) * e.scale for x in info.extents)
+                width = info.min_width * e.scale
+                n_parts = info.convex_parts
+            else:
+                lo, hi = world.get_aabb(body)
+                size = tuple(float(x) for x in hi - lo)
+                width = min(size)
+            world.remove_body(body)
+            reports.append(ObjectReport(
+                name=e.name, urdf=str(e.urdf), scale=e.scale, size=size, min_width=width, mass=mass,
+                watertight=None if info is None else info.watertight,
+                repaired=False if info is None else info.repaired,
+                mass_from="urdf" if info is None else info.mass_from, convex_parts=n_parts,
+                decomposition=None if info is None else info.decomposition,
+                units="m" if info is None else info.units,
+            ))
+    return reports
 
 
 # ----------------------------------------------------------------- shipped sets

@@ -107,8 +107,9 @@ class URDFError(ValueError):
     """A URDF file that cannot be loaded; the message names the file and what is wrong."""
 
 
-#: URDFs already checked by :func:`check_urdf`: (path, mtime_ns, size) -> None.
-_CHECKED_URDFS: dict[tuple[str, int, int], None] = {}
+#: URDFs already checked by :func:`check_urdf`: (path, mtime_ns, size) -> whether the URDF
+#: carries ``<bayesgrasp mass_follows_scale="true"/>`` (:func:`mass_follows_scale`).
+_CHECKED_URDFS: dict[tuple[str, int, int], bool] = {}
 #: How many folders up PyBullet looks for a relative mesh path (its UrdfFindMeshFile).
 _MESH_SEARCH_UP = 5
 
@@ -139,8 +140,6 @@ def check_urdf(path: str | os.PathLike[str]) -> Path:
         FileNotFoundError: no file at ``path``, or a mesh it names is missing.
         URDFError: not well-formed XML, or its root element is not ``<robot>``.
     """
-    import xml.etree.ElementTree as ET
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"path: no URDF file at {path}")
@@ -148,6 +147,26 @@ def check_urdf(path: str | os.PathLike[str]) -> Path:
     key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
     if key in _CHECKED_URDFS:
         return path
+    _CHECKED_URDFS[key] = _parse_urdf(path)
+    return path
+
+
+def mass_follows_scale(path: str | os.PathLike[str]) -> bool:
+    """Whether the URDF at ``path`` is a solid whose mass and inertia follow its load scale.
+
+    True for URDFs generated from meshes by :func:`bayesgrasp.sim.objects.mesh_to_urdf`
+    (they carry ``<bayesgrasp mass_follows_scale="true"/>``); hand-written URDFs keep
+    the mass they state at every scale, as PyBullet does.
+    """
+    path = check_urdf(path)
+    st = path.stat()
+    flag = _CHECKED_URDFS.get((str(path.resolve()), st.st_mtime_ns, st.st_size))
+    return _parse_urdf(path) if flag is None else flag
+
+
+def _parse_urdf(path: Path) -> bool:
+    import xml.etree.ElementTree as ET
+
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as err:
@@ -171,8 +190,8 @@ def check_urdf(path: str | os.PathLike[str]) -> Path:
                     f"{path}: link {link.get('name')!r} refers to mesh {filename!r}, which does not exist "
                     f"(looked beside the URDF, in {path.parent / filename})"
                 )
-    _CHECKED_URDFS[key] = None
-    return path
+    marker = root.find("bayesgrasp")
+    return marker is not None and marker.get("mass_follows_scale") == "true"
 
 
 class World:
@@ -295,6 +314,7 @@ class World:
             raise ValueError(f"scale must be finite and > 0, got {scale!r}")
         p = _vec(pos, 3, "pos")
         q = _unit_quat(quat_xyzw, "quat_xyzw")
+        solid = mass_follows_scale(path)
         try:
             body = pybullet.loadURDF(
                 str(path),
@@ -302,12 +322,24 @@ class World:
                 q.tolist(),
                 useFixedBase=bool(fixed),
                 globalScaling=float(scale),
+                # A generated solid's inertia is the mesh's own (about its COM, in the mesh's axes);
+                # for other URDFs PyBullet recomputes it from the collision shapes, as before.
+                flags=pybullet.URDF_USE_INERTIA_FROM_FILE if solid else 0,
                 physicsClientId=self.client,
             )
         except pybullet.error as err:  # "Cannot load URDF file.", without the file's name
             raise URDFError(f"{path}: PyBullet could not load this URDF ({err})") from err
         if body < 0:
             raise URDFError(f"{path}: PyBullet could not load this URDF")
+        if solid and scale != 1.0 and not fixed:
+            # globalScaling scales geometry and the inertial origin, not mass or inertia:
+            # a solid of the same density weighs s^3 as much and its inertia goes as s^5.
+            info = pybullet.getDynamicsInfo(int(body), -1, physicsClientId=self.client)
+            pybullet.changeDynamics(
+                int(body), -1, mass=float(info[0]) * scale**3,
+                localInertiaDiagonal=[float(v) * scale**5 for v in info[2]],
+                physicsClientId=self.client,
+            )
         self._roles[int(body)] = role
         return int(body)
 
