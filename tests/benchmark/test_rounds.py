@@ -95,6 +95,31 @@ def test_always_failing_and_empty_planners_end_the_round() -> None:
     assert rnd.end_reason == "no_grasp" and rnd.n_attempts == 0 and not grasps and rnd.n_objects >= 1
 
 
+def test_a_scene_that_places_nothing_is_a_zero_object_round(tmp_path, monkeypatch) -> None:
+    """Round 1's scene places no object (the generator's EmptySceneError): it is logged as 0 objects,
+    0 attempts, ``nothing_placed``, and the other rounds' metrics are unchanged by it."""
+    import bayesgrasp.sim as sim
+    from bayesgrasp.benchmark.metrics import summarize
+    from bayesgrasp.sim.scenes import EmptySceneError
+
+    real = sim.generate_scene
+    bad = scene_seed(0, 1)
+
+    def generate(kind, seed, *args, **kwargs):
+        if seed == bad:
+            raise EmptySceneError(f"packed scene seed {seed}: none placed")
+        return real(kind, seed, *args, **kwargs)
+
+    monkeypatch.setattr(sim, "generate_scene", generate)
+    rnd, grasps = run_round(oracle, CONFIG, 0, 1)
+    assert (rnd.n_objects, rnd.n_attempts, rnd.n_successes, rnd.end_reason, grasps) == (0, 0, 0, "nothing_placed", [])
+    run_benchmark(lambda seed: oracle, CONFIG, [0], 2, tmp_path)
+    rounds = read_round_log(tmp_path / "rounds.csv")
+    assert [r.end_reason for r in rounds] == ["table_clear", "nothing_placed"]
+    s = summarize(read_grasp_log(tmp_path / "grasps.csv"), rounds)["oracle"]
+    assert s.dr_mean == pytest.approx(100.0) and s.gsr_mean == pytest.approx(100.0)
+
+
 def _without_time(rows: list) -> list:
     return [dataclasses.replace(r, planning_time_s=0.0) if hasattr(r, "planning_time_s") else r for r in rows]
 

@@ -153,6 +153,8 @@ def test_benchmark_refuses_a_scene_where_no_object_stays(tmp_path, capsys, monke
     assert main(["benchmark", "--planner", "uniform", "--rounds", "1", "--seeds", "0", "--objects", str(folder),
                  "--out", str(out), "--no-progress"]) == 2
     line = _error(capsys)
-    assert "none of the 5 requested objects of set 'towers' could be placed" in line
-    assert str(folder / "tower.urdf") in line
-    assert not (out / "rounds.csv").exists() or len((out / "rounds.csv").read_text().splitlines()) <= 1
+    # A single unplaceable round is a 0-object round (VGN's loop plays it as an empty table); a run in
+    # which no round placed anything is a broken set, refused by name.
+    assert f"object set '{folder}': no object could be placed in any of the 1 rounds" in line
+    rows = (out / "rounds.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].endswith(",0,0,0,nothing_placed")

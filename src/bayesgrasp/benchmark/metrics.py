@@ -43,7 +43,11 @@ __all__ = [
 ]
 
 #: Why a round ended.
-END_REASONS = ("table_clear", "consecutive_failures", "no_grasp", "empty_observation", "max_attempts")
+#: Why a round ended.  ``nothing_placed``: the scene generator placed no object (every drawn
+#: object overlapped or left the workspace); the round counts 0 objects and 0 attempts, as in
+#: VGN's own loop, which plays such a round as an empty table.
+END_REASONS = ("table_clear", "consecutive_failures", "no_grasp", "empty_observation", "max_attempts",
+               "nothing_placed")
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,11 @@ and remove the object on success, until
 - the observation is empty (``empty_observation``), or
 - a safety cap on attempts is reached (``max_attempts``; not in the protocol).
 
+A scene in which no object could be placed (rare with the standard packed set: every
+drawn object overlapped or left the workspace) is logged as a round of 0 objects ending
+``nothing_placed`` (it adds nothing to GSR or DR, as in VGN's loop); a run in which *no* round
+placed anything (a broken object set) is refused with a message instead of "completing".
+
 Scene seeds come from :func:`scene_seed` ``(seed, round)`` in their own
 SeedSequence domain, so the evaluation list never coincides with the small
 consecutive seeds used for training scenes. Each round runs in a fresh
@@ -172,13 +177,18 @@ def run_round(
     from bayesgrasp.sim import World, generate_scene, get_object_set
     from bayesgrasp.sim.gripper import Gripper, PandaHand
     from bayesgrasp.sim.lift import lift_test
+    from bayesgrasp.sim.scenes import EmptySceneError
 
     name = planner_name(planner) if name is None else name
     objects = get_object_set(config.object_set) if object_set is None else object_set
     sseed = scene_seed(seed, round_id)
     grasps: list[GraspRecord] = []
     with World() as world:
-        record = generate_scene(config.scene, sseed, objects, mode="eval", n_objects=config.n_objects, world=world)
+        try:
+            record = generate_scene(config.scene, sseed, objects, mode="eval", n_objects=config.n_objects,
+                                    world=world)
+        except EmptySceneError:
+            return RoundRecord(name, seed, round_id, config.name, sseed, 0, 0, 0, "nothing_placed"), []
         index = {body: i for i, body in enumerate(world.bodies)}  # record order
         n_placed = len(index)
         gripper = Gripper(world, PandaHand())
@@ -309,7 +319,13 @@ def run_benchmark(
             if progress is not None:
                 progress(count, total)
     grasp_rows = read_grasp_log(out / "grasps.csv") if (out / "grasps.csv").exists() else []
-    summaries = summarize(grasp_rows, read_round_log(out / "rounds.csv"))
+    round_rows = read_round_log(out / "rounds.csv")
+    if round_rows and all(r.end_reason == "nothing_placed" for r in round_rows):
+        raise ValueError(
+            f"object set {config.object_set!r}: no object could be placed in any of the {len(round_rows)} "
+            f"rounds in {out} (each overlapped or left the workspace): check the set's sizes, scales and meshes"
+        )
+    summaries = summarize(grasp_rows, round_rows)
     (out / "summary.md").write_text(
         f"Clutter removal, {config.name}, {config.n_objects} objects, set {config.object_set}\n\n"
         + markdown_table(summaries.values())
