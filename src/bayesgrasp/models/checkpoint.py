@@ -467,6 +467,51 @@ def _build_checked(meta: dict[str, Any], json_path: Path) -> nn.Module:
         raise CheckpointError(f"{json_path}: {err}") from err
 
 
+def _read_state(pt_path: Path, map_location: str | torch.device) -> dict[str, torch.Tensor]:
+    state = torch.load(pt_path, map_location=map_location, weights_only=True)
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{pt_path} does not hold a state dict")
+    return state
+
+
+def _build_for_state(meta: dict[str, Any], json_path: Path, pt_path: Path, state: dict[str, torch.Tensor]) -> nn.Module:
+    """The module of ``meta``, built only once its config is known to match the weights ``state``.
+
+    A probe is built first on the meta device (no memory), stopped as soon as it
+    registers more parameters than the weights could fill, and compared with
+    ``state``; so a config with absurd sizes (a hand-edited JSON whose checksum
+    was recomputed: ``hidden`` 10**9, ``n_blocks`` 10**6) is refused at once
+    instead of exhausting memory or running for minutes.
+    """
+    limit = 2 * len(state) + 16
+    count = 0
+
+    def count_parameters(module: nn.Module, name: str, param: object) -> None:
+        nonlocal count
+        count += 1
+        if count > limit:
+            raise CheckpointError(f"its config builds more than {limit} parameters, but {pt_path.name} holds "
+                                  f"{len(state)} tensors: config and weights do not match")
+
+    handle = nn.modules.module.register_module_parameter_registration_hook(count_parameters)
+    try:
+        with torch.device("meta"):
+            probe: nn.Module | None = _build_checked(meta, json_path)
+    except (RuntimeError, NotImplementedError):
+        probe = None  # a class that cannot be built on the meta device: checked after the real build
+    finally:
+        handle.remove()
+    if probe is not None:
+        _check_keys(probe, state, str(pt_path))
+    try:
+        module = _build_checked(meta, json_path)
+    except (RuntimeError, MemoryError) as err:
+        raise CheckpointError(f"{json_path}: cannot build the module its config describes "
+                              f"({type(err).__name__}: {err})") from err
+    _check_keys(module, state, str(pt_path))
+    return module
+
+
 def load(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> nn.Module:
     """Rebuild a module saved by :func:`save` and load its weights.
 
@@ -486,11 +531,8 @@ def load(path: str | os.PathLike[str], map_location: str | torch.device = "cpu")
     meta = read_metadata(path)
     _check_shipped_pin(json_path, meta)
     _verify_weights(pt_path, json_path, meta)
-    module = _build_checked(meta, json_path)
-    state = torch.load(pt_path, map_location=map_location, weights_only=True)
-    if not isinstance(state, dict):
-        raise CheckpointError(f"{pt_path} does not hold a state dict")
-    _check_keys(module, state, str(pt_path))
+    state = _read_state(pt_path, map_location)
+    module = _build_for_state(meta, json_path, pt_path, state)
     float_dtypes = {v.dtype for v in state.values() if v.is_floating_point()}
     if len(float_dtypes) == 1:
         # Keep a float64 model float64 (load_state_dict would cast to float32).
@@ -530,11 +572,7 @@ def upgrade(path: str | os.PathLike[str]) -> Path:
         if key not in meta:
             raise CheckpointError(f"{json_path} lacks the field {key!r}")
     _verify_weights(pt_path, json_path, meta)
-    module = _build_checked(meta, json_path)
-    state = torch.load(pt_path, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict):
-        raise CheckpointError(f"{pt_path} does not hold a state dict")
-    _check_keys(module, state, str(pt_path))
+    _build_for_state(meta, json_path, pt_path, _read_state(pt_path, "cpu"))
     _write_json(json_path, _with_checksum(dict(meta, format_version=FORMAT_VERSION)))
     return json_path
 

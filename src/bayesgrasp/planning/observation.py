@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from bayesgrasp.perception.depth import (
     check_intrinsics,
@@ -77,6 +78,11 @@ class EmptyObservationError(ValueError):
         self.detection = detection
 
 
+def _as_array(x: Any) -> np.ndarray:
+    """numpy view of an array-like; a torch tensor is detached and moved to the CPU first."""
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
 def _invert(T: np.ndarray) -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = T[:3, :3].T
@@ -107,7 +113,7 @@ class Observation:
     estimate_table: bool = True
 
     def __post_init__(self) -> None:
-        depth = np.asarray(self.depth) if not isinstance(self.depth, np.ndarray) else self.depth
+        depth = _as_array(self.depth) if not isinstance(self.depth, np.ndarray) else self.depth
         if depth.ndim == 2:
             depth = depth[None]
         depth = validate_depth(depth, name="depth")
@@ -147,9 +153,9 @@ class Observation:
         metadata: dict[str, Any] | None = None,
     ) -> Observation:
         """From raw camera output: (H, W) or (V, H, W) depth (metres, or ``units="mm"`` uint16)."""
-        d = np.stack([np.asarray(x) for x in depth]) if isinstance(depth, (list, tuple)) else np.asarray(depth)
+        d = np.stack([_as_array(x) for x in depth]) if isinstance(depth, (list, tuple)) else _as_array(depth)
         d = validate_depth(d, units=units, name="depth")  # type: ignore[arg-type]
-        T = np.stack([np.asarray(t) for t in T_world_camera]) if isinstance(T_world_camera, (list, tuple)) else T_world_camera
+        T = np.stack([_as_array(t) for t in T_world_camera]) if isinstance(T_world_camera, (list, tuple)) else T_world_camera
         return cls(d, K, T, np.eye(4) if T_world_workspace is None else T_world_workspace, dict(metadata or {}))
 
     @classmethod
