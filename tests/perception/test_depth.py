@@ -128,8 +128,28 @@ def test_look_at_points_the_optical_axis_at_the_target() -> None:
     want = np.array([0.15, 0.15, 0.05]) - np.array([0.4, 0.1, 0.5])
     assert np.allclose(z, want / np.linalg.norm(want))
     assert T[2, 1] < 0  # image "down" (camera +y) points down in the world
-    with pytest.raises(ValueError, match="parallel"):
-        look_at((0, 0, 1), (0, 0, 0))
+    top = look_at((0, 0, 1), (0, 0, 0))  # parallel to "up": world +y steers the image instead
+    check_transform(top)
+    np.testing.assert_allclose(top[:3, 2], [0, 0, -1])
+    with pytest.raises(ValueError, match="coincide"):
+        look_at((0, 0, 1), (0, 0, 1))
+
+
+def test_one_look_at_and_one_transform_check():
+    from bayesgrasp.geometry import transforms
+    from bayesgrasp.sim import camera, gripper
+
+    assert look_at is camera.look_at is transforms.look_at
+    assert camera.check_transform is gripper.check_transform is transforms.check_transform
+    T = T_SIDE.copy()
+    T[:3, :3] *= 1 + 0.25 * transforms.TRANSFORM_ATOL  # R^T R - I = 0.5 atol: every check accepts it
+    check_transform(T)
+    transforms.check_transform(T)
+    T[:3, :3] = T_SIDE[:3, :3] * (1 + transforms.TRANSFORM_ATOL)  # 2 atol: every check refuses it
+    with pytest.raises(ValueError, match="rotation"):
+        check_transform(T)
+    with pytest.raises(ValueError, match="rotation"):
+        transforms.check_transform(T, "T")
 
 
 # ------------------------------------------------------------- back-projection

@@ -23,6 +23,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from bayesgrasp.geometry.transforms import check_transform, matrix_to_quat_xyzw_np, quat_xyzw_to_matrix_np
 from bayesgrasp.perception.depth import depth_to_points
 from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, TABLE_HEIGHT, estimate_normals
 from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
@@ -52,38 +53,6 @@ def _vector(value: object, size: int, name: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise ValueError(f"{name} holds non-finite values: {a}")
     return a
-
-
-def _rotation_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a 3x3 rotation (Shepperd's branch choice)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    diag = (R[0, 0], R[1, 1], R[2, 2])
-    if tr >= max(diag):
-        s = 2.0 * math.sqrt(max(tr + 1.0, 0.0))
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif diag[0] >= diag[1] and diag[0] >= diag[2]:
-        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif diag[1] >= diag[2]:
-        s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    qa = np.asarray(q, dtype=np.float64)
-    qa /= np.linalg.norm(qa)
-    return -qa if qa[3] < 0 else qa
-
-
-def _quat_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclass(frozen=True)
@@ -129,28 +98,15 @@ class Grasp:
         """Build from a ``(4, 4)`` rigid transform ``T_world_grasp``.
 
         Raises:
-            ValueError: not a rigid 4x4 transform (rotation off SO(3) by > 1e-4).
+            ValueError: not a rigid 4x4 transform (:func:`bayesgrasp.geometry.transforms.check_transform`).
         """
-        if isinstance(T_world_grasp, torch.Tensor):
-            T_world_grasp = T_world_grasp.detach().cpu().numpy()
-        T = np.asarray(T_world_grasp, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f"T_world_grasp must have shape (4, 4), got {T.shape}")
-        if not np.isfinite(T).all():
-            raise ValueError("T_world_grasp holds non-finite values")
-        R = T[:3, :3]
-        if (
-            np.abs(R.T @ R - np.eye(3)).max() > 1e-4
-            or abs(np.linalg.det(R) - 1.0) > 1e-4
-            or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9
-        ):
-            raise ValueError("T_world_grasp must be a rigid transform (rotation in SO(3), last row 0 0 0 1)")
-        return cls(T[:3, 3].copy(), _rotation_to_quat_xyzw(R), width, score, planner)
+        T = check_transform(T_world_grasp, "T_world_grasp")
+        return cls(T[:3, 3].copy(), matrix_to_quat_xyzw_np(T[:3, :3]), width, score, planner)
 
     @property
     def rotation(self) -> np.ndarray:
         """``(3, 3)`` ``R_world_grasp``; columns are the grasp x, y (closing) and z (approach) axes."""
-        return _quat_xyzw_to_rotation(self.quat_xyzw)
+        return quat_xyzw_to_matrix_np(self.quat_xyzw)  # stored as a unit quaternion
 
     @property
     def T_world_grasp(self) -> np.ndarray:

@@ -26,6 +26,9 @@ from typing import Literal, overload
 import numpy as np
 import torch
 
+from bayesgrasp.geometry.transforms import check_transform as check_rigid
+from bayesgrasp.geometry.transforms import look_at
+
 ArrayLike = np.ndarray | torch.Tensor
 
 #: A median valid depth above this (in metres) is taken to be millimetres.
@@ -63,6 +66,8 @@ def _to_torch(value: object, name: str, dtype: torch.dtype | None = None) -> tor
         raise TypeError(
             f"{name} must be a numpy array or torch.Tensor, got {type(value).__name__}"
         )
+    if t.is_complex() or t.dtype == torch.bool:
+        raise TypeError(f"{name} must hold real numbers, got dtype {t.dtype}")
     if dtype is not None:
         t = t.to(dtype)
     return t
@@ -93,31 +98,19 @@ def check_intrinsics(K: ArrayLike, name: str = "K") -> torch.Tensor:
     return t
 
 
-def check_transform(T: ArrayLike, name: str = "T_world_camera", atol: float = 1e-4) -> torch.Tensor:
-    """Validate rigid transforms; return them as a float64 tensor.
+def check_transform(T: ArrayLike, name: str = "T_world_camera") -> torch.Tensor:
+    """Validate ``(4, 4)`` or ``(B, 4, 4)`` rigid transforms; return them as a float64 tensor.
 
-    Args:
-        T: ``(4, 4)`` or ``(B, 4, 4)`` homogeneous rigid transforms.
+    The check is :func:`bayesgrasp.geometry.transforms.check_transform` (one
+    tolerance for every pose the package takes).
 
     Raises:
+        TypeError: not a numpy array or torch.Tensor.
         ValueError: wrong shape, non-finite, last row not ``(0, 0, 0, 1)`` or a
             rotation block that is not orthonormal with determinant +1.
     """
     t = _to_torch(T, name, torch.float64)
-    if t.dim() not in (2, 3) or tuple(t.shape[-2:]) != (4, 4):
-        raise ValueError(f"{name} must have shape (4, 4) or (B, 4, 4), got {tuple(t.shape)}")
-    if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name} holds non-finite values")
-    last = t[..., 3, :]
-    if not bool(torch.allclose(last, torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=t.dtype).expand_as(last))):
-        raise ValueError(f"{name}: last row must be (0, 0, 0, 1), got {last.tolist()}")
-    R = t[..., :3, :3]
-    eye = torch.eye(3, dtype=t.dtype).expand_as(R)
-    if not bool(torch.allclose(R @ R.transpose(-1, -2), eye, atol=atol)) or not bool(
-        (torch.linalg.det(R) > 0).all()
-    ):
-        raise ValueError(f"{name}: rotation block is not a proper rotation (R R^T != I or det < 0)")
-    return t
+    return torch.from_numpy(check_rigid(t, name, batch=True)).to(t.device)
 
 
 def valid_depth_mask(depth: ArrayLike) -> ArrayLike:
@@ -355,34 +348,6 @@ def points_to_pixels(
     if is_torch:
         return uv.to(points.device), z.to(points.device)
     return uv.numpy(), z.numpy()
-
-
-def look_at(
-    eye: Sequence[float] | np.ndarray,
-    target: Sequence[float] | np.ndarray,
-    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
-) -> np.ndarray:
-    """``T_world_camera`` (4x4, float64) of an OpenCV camera at ``eye`` looking at ``target``.
-
-    The camera's +z points at the target and its +y (image down) is as close
-    as possible to ``-up``.
-
-    Raises:
-        ValueError: ``eye == target`` or the view direction is parallel to ``up``.
-    """
-    eye_a, target_a, up_a = (np.asarray(a, dtype=np.float64).reshape(3) for a in (eye, target, up))
-    z = target_a - eye_a
-    if np.linalg.norm(z) < 1e-12:
-        raise ValueError("look_at: eye and target coincide")
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up_a)  # camera right = forward x up (so that y = z x x points down)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("look_at: view direction is parallel to up; pick another up vector")
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye_a
-    return T
 
 
 # ---------------------------------------------------------------- analytic rendering

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from bayesgrasp.geometry.transforms import invert_transform
 from bayesgrasp.perception.depth import (
     check_intrinsics,
     check_transform,
@@ -81,13 +82,6 @@ class EmptyObservationError(ValueError):
 def _as_array(x: Any) -> np.ndarray:
     """numpy view of an array-like; a torch tensor is detached and moved to the CPU first."""
     return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
-
-
-def _invert(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,7 +221,7 @@ class Observation:
     @property
     def T_workspace_world(self) -> np.ndarray:
         """(4, 4) inverse of ``T_world_workspace``."""
-        return _invert(self.T_world_workspace)
+        return invert_transform(self.T_world_workspace)
 
     @property
     def T_workspace_camera(self) -> np.ndarray:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
+from bayesgrasp.geometry.transforms import check_transform, look_at
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 from bayesgrasp.sim.world import World
 
@@ -150,55 +151,12 @@ class Frame:
     renderer: str
 
 
-def check_transform(T: np.ndarray, name: str) -> np.ndarray:
-    """Return ``T`` as a (4, 4) float64 rigid transform, else raise ValueError naming it."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must have shape (4, 4), got {T.shape}")
-    if not np.isfinite(T).all():
-        raise ValueError(f"{name} holds non-finite values")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} must have a rotation (orthonormal, det +1) in its top-left 3x3")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
-        raise ValueError(f"{name} must have last row (0, 0, 0, 1), got {T[3].tolist()}")
-    return T
-
-
 def view_matrix(T_world_camera: np.ndarray) -> np.ndarray:
     """OpenGL view matrix (4, 4): world -> GL eye frame for OpenCV extrinsics."""
     T = check_transform(T_world_camera, "T_world_camera")
     T_camera_world = np.linalg.inv(T)
     # OpenCV (y down, z forward) -> OpenGL (y up, z backward).
     return np.diag([1.0, -1.0, -1.0, 1.0]) @ T_camera_world
-
-
-def look_at(
-    eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)
-) -> np.ndarray:
-    """OpenCV ``T_world_camera`` (4, 4) at ``eye`` looking at ``target``.
-
-    The image's "up" (-y) leans towards ``up``; when the view is parallel to
-    ``up``, world +y is used instead (so top-down views are defined).
-    """
-    e = np.asarray(eye, dtype=np.float64)
-    t = np.asarray(target, dtype=np.float64)
-    u = np.asarray(up, dtype=np.float64)
-    for name, v in (("eye", e), ("target", t), ("up", u)):
-        if v.shape != (3,) or not np.isfinite(v).all():
-            raise ValueError(f"{name} must be 3 finite numbers, got {v.tolist()}")
-    z = t - e
-    if np.linalg.norm(z) < 1e-9:
-        raise ValueError("eye and target coincide")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, u)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, e
-    return T
 
 
 def spherical_view(

@@ -48,6 +48,7 @@ from bayesgrasp.geometry.hand import (
     PANDA_MAX_OPENING,
     PANDA_PALM_Z,
 )
+from bayesgrasp.geometry.transforms import check_transform, invert_transform, translation
 from bayesgrasp.sim.world import World
 
 #: Controllers a :class:`GripperSpec` may name.
@@ -82,47 +83,6 @@ def _cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "bayesgrasp"
 
 
-_EYE3 = np.eye(3)
-_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
-
-
-def check_transform(T: object, name: str) -> np.ndarray:
-    """Return ``T`` as a (4, 4) float64 rigid transform or raise ValueError/TypeError.
-
-    A rigid transform has a rotation block with ``R^T R = I`` and ``det R = +1``
-    (tolerance 1e-5) and a last row ``(0, 0, 0, 1)``.
-    """
-    try:
-        arr = np.asarray(T, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a (4, 4) array of floats, got {type(T).__name__}") from exc
-    if arr.shape != (4, 4):
-        raise ValueError(f"{name} must have shape (4, 4), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} holds non-finite values")
-    R = arr[:3, :3]
-    if float(np.abs(R.T @ R - _EYE3).max()) > 1e-5 or np.linalg.det(R) < 0:
-        raise ValueError(f"{name}: the rotation block is not a rotation matrix (R^T R != I or det < 0)")
-    if float(np.abs(arr[3] - _LAST_ROW).max()) > 1e-9:
-        raise ValueError(f"{name}: the last row must be (0, 0, 0, 1), got {arr[3].tolist()}")
-    return arr
-
-
-def invert_transform(T: np.ndarray) -> np.ndarray:
-    """Inverse of a (4, 4) rigid transform (``R^T``, ``-R^T t``)."""
-    inv = np.eye(4)
-    inv[:3, :3] = T[:3, :3].T
-    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return inv
-
-
-def translation(xyz: Sequence[float]) -> np.ndarray:
-    """A (4, 4) pure translation by ``xyz`` (3,)."""
-    T = np.eye(4)
-    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
-    return T
-
-
 def pose_to_matrix(pos: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarray:
     """(4, 4) transform from a position (3,) and a unit quaternion ``quat_xyzw`` (4,)."""
     T = np.eye(4)
@@ -132,7 +92,14 @@ def pose_to_matrix(pos: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarr
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
-    """Position (3,) and ``quat_xyzw`` (4,) lists of a (4, 4) rigid transform."""
+    """Position (3,) and ``quat_xyzw`` (4,) lists of a (4, 4) rigid transform: what PyBullet is given.
+
+    Its own Shepperd branch rule (``tr > 0`` first) and no sign convention, unlike
+    :func:`bayesgrasp.geometry.transforms.matrix_to_quat_xyzw_np` (``w >= 0``): the
+    simulator has always been fed these quaternions, and handing it the other
+    converter's changes a lift's outcome (1 width in 500 trials by 0.1 mm), so
+    the two stay apart until the lift results are re-baselined.
+    """
     R = T[:3, :3]
     # Shepperd's method: pick the largest diagonal term for numerical stability.
     tr = R[0, 0] + R[1, 1] + R[2, 2]

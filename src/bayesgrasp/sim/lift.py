@@ -47,7 +47,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from bayesgrasp.sim.gripper import Gripper, check_transform, translation
+from bayesgrasp.geometry.transforms import check_transform, translation
+from bayesgrasp.sim.gripper import Gripper
 from bayesgrasp.sim.world import World
 
 #: Every reason a :class:`LiftResult` can give.

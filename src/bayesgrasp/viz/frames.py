@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from bayesgrasp.geometry import transforms
 from bayesgrasp.geometry.hand import PANDA_FINGER_DEPTH, PANDA_MAX_OPENING
 
 if TYPE_CHECKING:
@@ -99,18 +100,8 @@ def canonicalize_quat_xyzw(quat_xyzw: np.ndarray) -> np.ndarray:
 
 
 def quat_xyzw_to_matrix_np(quat_xyzw: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(*, 3, 3)`` of unit quaternions ``(*, 4)`` (x, y, z, w)."""
-    q = quat_xyzw / np.linalg.norm(quat_xyzw, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    R = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
-    return R.reshape(*q.shape[:-1], 3, 3)
+    """Rotation matrices ``(*, 3, 3)`` of quaternions ``(*, 4)`` (x, y, z, w), normalised first."""
+    return transforms.quat_xyzw_to_matrix_np(quat_xyzw / np.linalg.norm(quat_xyzw, axis=-1, keepdims=True))
 
 
 def approach_directions(quat_xyzw: object, approach_axis: str = "z") -> np.ndarray:

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from bayesgrasp.sim.gripper import Gripper, GripperSpec, PandaHand, ThreeFingerHand, translation
+from bayesgrasp.geometry.transforms import translation
+from bayesgrasp.sim.gripper import Gripper, GripperSpec, PandaHand, ThreeFingerHand
 from bayesgrasp.sim.world import World
 
 
