@@ -18,13 +18,6 @@ from bayesgrasp.data.generation import load_config
 from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.data.storage import read_shard
 
-TINY = {
-    "name": "tiny",
-    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
-    "camera": {"preset": "benchmark", "scale": 0.1},
-    "point_cloud": {"n_points": 64},
-    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
-}
 N_SCENES, GRASPS = 8, 6
 
 
@@ -52,9 +45,9 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys) -> None:
     assert "config must be one of" in capsys.readouterr().err
 
 
-def _kill_resume_compare(tmp_path: Path, workers: int) -> None:
+def _kill_resume_compare(tmp_path: Path, workers: int, tiny: dict) -> None:
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps(TINY))
+    config.write_text(json.dumps(tiny))
     ref = tmp_path / "ref"
     run_generation(load_config(config), ref, n_scenes=N_SCENES, grasps_per_scene=GRASPS, shard_size=1,
                    seed_offset=100)
@@ -97,12 +90,12 @@ def _kill_resume_compare(tmp_path: Path, workers: int) -> None:
                 assert x.tobytes() == y.tobytes(), (name, k)
 
 
-def test_sigkill_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path) -> None:
+def test_sigkill_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path, tiny_generation_config) -> None:
     # One worker: the CLI process is the worker that dies.
-    _kill_resume_compare(tmp_path, workers=1)
+    _kill_resume_compare(tmp_path, workers=1, tiny=tiny_generation_config)
 
 
 @pytest.mark.slow
-def test_sigkill_of_a_two_worker_pool_then_resume(tmp_path) -> None:
+def test_sigkill_of_a_two_worker_pool_then_resume(tmp_path, tiny_generation_config) -> None:
     # The driver and both spawned workers die together (one process group).
-    _kill_resume_compare(tmp_path, workers=2)
+    _kill_resume_compare(tmp_path, workers=2, tiny=tiny_generation_config)

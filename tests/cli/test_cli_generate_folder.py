@@ -13,13 +13,6 @@ from bayesgrasp.data.dataset import GraspDataset
 from bayesgrasp.data.generation import shard_name
 from bayesgrasp.data.lock import FolderLock
 
-TINY = {
-    "name": "tiny",
-    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
-    "camera": {"preset": "benchmark", "scale": 0.1},
-    "point_cloud": {"n_points": 64},
-    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
-}
 
 
 def _args(config: Path, out: Path, scenes: int) -> list[str]:
@@ -28,9 +21,9 @@ def _args(config: Path, out: Path, scenes: int) -> list[str]:
             "--grasps-per-scene", "3", "--workers", "1", "--no-progress"]
 
 
-def test_growing_then_shrinking_through_the_cli(tmp_path, capsys) -> None:
+def test_growing_then_shrinking_through_the_cli(tmp_path, capsys, tiny_generation_config) -> None:
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps(TINY))
+    config.write_text(json.dumps(tiny_generation_config))
     out = tmp_path / "ov"
     assert main(_args(config, out, 4)) == 0
     capsys.readouterr()
@@ -47,9 +40,9 @@ def test_growing_then_shrinking_through_the_cli(tmp_path, capsys) -> None:
     assert GraspDataset(out).scene_seeds.tolist() == list(range(8))
 
 
-def test_a_folder_held_by_another_process_is_refused(tmp_path) -> None:
+def test_a_folder_held_by_another_process_is_refused(tmp_path, tiny_generation_config) -> None:
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps(TINY))
+    config.write_text(json.dumps(tiny_generation_config))
     out = tmp_path / "held"
     with FolderLock(out):  # this test process is the live holder
         done = subprocess.run([sys.executable, "-m", "bayesgrasp.cli", *_args(config, out, 1)],

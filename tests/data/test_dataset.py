@@ -15,19 +15,13 @@ from bayesgrasp.data.generation import load_config, shard_name
 from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.data.storage import CorruptShardError, read_shard
 
-TINY = {
-    "name": "tiny",
-    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
-    "camera": {"preset": "benchmark", "scale": 0.1},
-    "point_cloud": {"n_points": 64},
-    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
-}
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
+def folder(tmp_path_factory, tiny_generation_config):
     out = tmp_path_factory.mktemp("ds")
-    run_generation(load_config(TINY), out, n_scenes=3, grasps_per_scene=5, shard_size=2, seed_offset=7)
+    run_generation(load_config(tiny_generation_config), out, n_scenes=3, grasps_per_scene=5, shard_size=2,
+                   seed_offset=7)
     return out
 
 

@@ -18,13 +18,6 @@ from bayesgrasp.data.lock import LOCK_FILENAME, FolderLock, FolderLockedError, r
 from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.data.storage import read_shard
 
-TINY = {
-    "name": "tiny",
-    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
-    "camera": {"preset": "benchmark", "scale": 0.1},
-    "point_cloud": {"n_points": 64},
-    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
-}
 N_RACE = 4
 
 
@@ -54,17 +47,17 @@ def test_the_lock_names_its_holder_and_is_released(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
-def test_a_live_holder_is_refused_with_its_pid(tmp_path) -> None:
+def test_a_live_holder_is_refused_with_its_pid(tmp_path, tiny_generation_config) -> None:
     with FolderLock(tmp_path):
         with pytest.raises(FolderLockedError, match=rf"PID {os.getpid()} on host {socket.gethostname()}") as err:
             FolderLock(tmp_path).acquire()
         assert err.value.holder.pid == os.getpid()
         with pytest.raises(FolderLockedError, match=f"PID {os.getpid()}"):
-            run_generation(load_config(TINY), tmp_path, n_scenes=1, grasps_per_scene=1)
+            run_generation(load_config(tiny_generation_config), tmp_path, n_scenes=1, grasps_per_scene=1)
         assert not (tmp_path / "manifest.json").exists()  # refused before touching the folder
 
 
-def test_a_stale_lock_of_a_dead_process_is_taken_over(tmp_path) -> None:
+def test_a_stale_lock_of_a_dead_process_is_taken_over(tmp_path, tiny_generation_config) -> None:
     dead = _dead_pid()
     _write_lock(tmp_path, dead, socket.gethostname())
     with FolderLock(tmp_path) as lock:
@@ -72,7 +65,7 @@ def test_a_stale_lock_of_a_dead_process_is_taken_over(tmp_path) -> None:
         assert read_lock(tmp_path / LOCK_FILENAME).pid == os.getpid()
     assert not (tmp_path / LOCK_FILENAME).exists()
     _write_lock(tmp_path, dead, socket.gethostname())
-    summary = run_generation(load_config(TINY), tmp_path, n_scenes=1, grasps_per_scene=2)
+    summary = run_generation(load_config(tiny_generation_config), tmp_path, n_scenes=1, grasps_per_scene=2)
     assert summary.scenes == 1 and summary.stale_lock is not None and summary.stale_lock["pid"] == dead
     assert not (tmp_path / LOCK_FILENAME).exists()
 
@@ -128,11 +121,11 @@ for pid in children:
 """
 
 
-def _race(tmp_path: Path, out: Path, grasps: tuple[int, ...]) -> list[tuple[int, dict]]:
+def _race(tmp_path: Path, out: Path, grasps: tuple[int, ...], tiny: dict) -> list[tuple[int, dict]]:
     """Start one process per entry of ``grasps`` generating into ``out`` at the same instant;
     their PIDs and outcomes."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", RACER, json.dumps(TINY), str(out), str(tmp_path), str(N_RACE),
+    proc = subprocess.Popen([sys.executable, "-c", RACER, json.dumps(tiny), str(out), str(tmp_path), str(N_RACE),
                              *map(str, grasps)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 120
     while not all((tmp_path / f"ready{i}").exists() for i in range(len(grasps))):
@@ -151,14 +144,15 @@ def _race(tmp_path: Path, out: Path, grasps: tuple[int, ...]) -> list[tuple[int,
     return results
 
 
-def test_processes_racing_on_one_folder_never_both_write_nor_mix_configurations(tmp_path) -> None:
+def test_processes_racing_on_one_folder_never_both_write_nor_mix_configurations(
+        tmp_path, tiny_generation_config) -> None:
     """Three real processes start generating into one folder at the same instant: two with one
     configuration (3 grasps per scene), one with another (5).  Exactly one generates; each other
     one is refused while the winner holds the folder (naming its PID), or -- if it only got there
     after the winner finished -- finds the same dataset done, or is refused by the configuration
     check.  Never a crash, never two writers, never a folder of mixed configurations."""
     out = tmp_path / "race"
-    results = _race(tmp_path, out, (3, 3, 5))
+    results = _race(tmp_path, out, (3, 3, 5), tiny_generation_config)
     outcomes = [r for _, r in results]
     writers = [(pid, g) for (pid, r), g in zip(results, (3, 3, 5)) if r["ok"] and r["generated"]]
     assert len(writers) == 1, outcomes

@@ -18,19 +18,12 @@ from bayesgrasp.data.generation import load_config, shard_name
 from bayesgrasp.data.parallel import plan_shards, run_generation
 from bayesgrasp.data.storage import Manifest, read_shard
 
-TINY = {
-    "name": "tiny",
-    "scene": {"kind": "packed", "objects": "blocks", "n_objects": 2},
-    "camera": {"preset": "benchmark", "scale": 0.1},
-    "point_cloud": {"n_points": 64},
-    "proposal": {"type": "mixture", "components": [{"type": "uniform"}, {"type": "surface"}]},
-}
 RUN = {"n_scenes": 3, "grasps_per_scene": 4, "shard_size": 1, "seed_offset": 10}
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(TINY)
+def cfg(tiny_generation_config) -> dict:
+    return load_config(tiny_generation_config)
 
 
 @pytest.fixture(scope="module")
@@ -190,14 +183,14 @@ def test_debris_of_interrupted_runs_is_cleared(cfg, tmp_path) -> None:
     assert GraspDataset(out).scene_seeds.tolist() == [10, 11, 12, 13]
 
 
-def test_ray_backend_writes_the_same_shards(reference, tmp_path) -> None:
+def test_ray_backend_writes_the_same_shards(reference, tmp_path, tiny_generation_config) -> None:
     """The CLI as a Ray driver on an existing cluster (started here) writes the local run's shards."""
     ray = pytest.importorskip("ray")
     ctx = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         address = ctx.address_info["gcs_address"]
         config = tmp_path / "tiny.json"
-        config.write_text(json.dumps(TINY))
+        config.write_text(json.dumps(tiny_generation_config))
         out = tmp_path / "ray"
         cmd = [sys.executable, "-m", "bayesgrasp.cli", "generate", "--config", str(config), "--out", str(out),
                "--scenes", str(RUN["n_scenes"]), "--grasps-per-scene", str(RUN["grasps_per_scene"]),

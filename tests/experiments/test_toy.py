@@ -58,8 +58,17 @@ def test_trained_ratio_peaks_at_the_observation_s1():
 
 
 def test_tiny_run_end_to_end_reports_everything():
-    res = run_toy(ToyConfig.tiny_budget("s3"))
+    cfg = ToyConfig.tiny_budget("s3")
+    res = run_toy(cfg)
     assert len(res.mmd_linear) == 2 and all(math.isfinite(v) for v in res.mmd_linear)
+    # The noise floor: two exact sample sets of one posterior, n = chains x samples each. On S^3
+    # E||mean_1 - mean_2||^2 = 2 tr(Cov) / n <= 2 / n, so a floor ten times that means the two
+    # sets were not of the same posterior (or the statistic is not the one reported).
+    n_ref = cfg.n_samples * cfg.n_chains
+    assert len(res.mmd_linear_exact) == 2
+    assert all(0.0 <= f <= 10 * 2 / n_ref for f in res.mmd_linear_exact), res.mmd_linear_exact
+    assert res.summary()["mmd_linear_exact_floor"] == min(res.mmd_linear_exact)  # torch's median of two: the lower
+    assert len(res.mmd_gaussian) == 2 and all(math.isfinite(v) for v in res.mmd_gaussian)
     assert len(res.coverage) == len(res.coverage_levels) == 19
     assert all(0.0 <= c <= 1.0 for c in res.coverage)
     assert 0.0 < res.acceptance <= 1.0

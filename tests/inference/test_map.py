@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -12,31 +11,11 @@ from bayesgrasp.geometry.manifolds import R3S3, Euclidean, Sphere
 from bayesgrasp.geometry.rotations import quat_xyzw_angle
 from bayesgrasp.inference.map import MAPResult, best_of_prior, default_step_sizes, find_map
 from bayesgrasp.inference.posterior import Posterior
-from bayesgrasp.rng import torch_generator
 
 MU_X = torch.tensor([0.1, -0.05, 0.2], dtype=torch.float64)
 MU_Q = torch.tensor([0.2, -0.4, 0.1, 0.8], dtype=torch.float64)
 MU_Q = MU_Q / MU_Q.norm()
 SIGMA, KAPPA = 0.1, 50.0
-
-
-class BoxSpherePrior:
-    """Uniform on [-h, h]^3 x uniform on S^3 (-inf outside the box)."""
-
-    def __init__(self, half: float = 0.3) -> None:
-        self.half = half
-
-    def log_prob(self, theta: torch.Tensor) -> torch.Tensor:
-        inside = (theta[..., :3].abs() <= self.half).all(-1)
-        c = -3 * math.log(2 * self.half) - math.log(2 * math.pi**2)
-        return torch.where(inside, torch.full_like(theta[..., 0], c), torch.full_like(theta[..., 0], -math.inf))
-
-    def sample(self, shape, generator):
-        g = torch_generator(generator)
-        n = int(np.prod(shape))
-        p = (2 * torch.rand(n, 3, generator=g) - 1) * self.half
-        q = torch.randn(n, 4, generator=g)
-        return torch.cat([p, q / q.norm(dim=-1, keepdim=True)], -1).reshape(*shape, 7)
 
 
 def gauss_power_spherical(theta: torch.Tensor) -> torch.Tensor:
@@ -46,8 +25,8 @@ def gauss_power_spherical(theta: torch.Tensor) -> torch.Tensor:
     return lin + KAPPA * torch.log1p(theta[..., 3:] @ mq)
 
 
-def make_posterior() -> Posterior:
-    return Posterior(BoxSpherePrior(), gauss_power_spherical, R3S3())
+def make_posterior(prior_cls) -> Posterior:
+    return Posterior(prior_cls(), gauss_power_spherical, R3S3())
 
 
 def f64_init(post: Posterior, k: int = 8, seed: int = 0) -> torch.Tensor:
@@ -69,8 +48,8 @@ def errors(point: torch.Tensor) -> tuple[float, float]:
         ("cg", {}, 60, 1e-7, 1e-6),
     ],
 )
-def test_recovers_known_mode(method, kw, steps, tol_pos, tol_ang):
-    post = make_posterior()
+def test_recovers_known_mode(method, kw, steps, tol_pos, tol_ang, box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     res = find_map(post, f64_init(post), method=method, steps=steps, **kw)
     pos, ang = errors(res.point)
     assert pos < tol_pos and ang < tol_ang, (pos, ang)
@@ -80,15 +59,15 @@ def test_recovers_known_mode(method, kw, steps, tol_pos, tol_ang):
     assert res.value == float(res.values[0]) == pytest.approx(float(post.log_prob(res.point)))
 
 
-def test_cg_converges_to_grad_tol():
-    post = make_posterior()
+def test_cg_converges_to_grad_tol(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     res = find_map(post, f64_init(post), method="cg", steps=200, tol=1e-5)
     assert res.stop_reason == "grad_tol" and res.iterations < 200
     assert (res.grad_norm < 1e-5).all()
 
 
-def test_float32_with_prior_initialisation():
-    post = make_posterior()
+def test_float32_with_prior_initialisation(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     res = find_map(post, method="gd", steps=100, n_prior=1800, k=20, generator=0)
     assert res.points.shape == (20, 7) and res.values.shape == (20,)
     assert res.point.dtype == torch.float32 and res.iterations == 100 and res.stop_reason == "max_steps"
@@ -98,8 +77,8 @@ def test_float32_with_prior_initialisation():
 
 
 @pytest.mark.parametrize("method", ["gd", "adam", "cg"])
-def test_best_value_monotone_and_never_below_init(method):
-    post = make_posterior()
+def test_best_value_monotone_and_never_below_init(method, box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     init = f64_init(post, k=6, seed=1)
     # deliberately too large steps for gd / adam so raw iterates get worse
     kw = {"step_sizes": [0.5, 1.0]} if method != "cg" else {}
@@ -113,8 +92,8 @@ def test_best_value_monotone_and_never_below_init(method):
 
 
 @pytest.mark.parametrize("method", ["gd", "adam", "cg"])
-def test_starts_are_independent(method):
-    post = make_posterior()
+def test_starts_are_independent(method, box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     init = f64_init(post, k=10, seed=2)
     few = find_map(post, init[:3], method=method, steps=25)
     many = find_map(post, init, method=method, steps=25)
@@ -130,8 +109,8 @@ def test_starts_are_independent(method):
 
 
 @pytest.mark.parametrize("method", ["gd", "adam", "cg"])
-def test_deterministic_under_seed(method):
-    post = make_posterior()
+def test_deterministic_under_seed(method, box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     a = find_map(post, method=method, steps=10, n_prior=200, k=4, generator=3)
     b = find_map(post, method=method, steps=10, n_prior=200, k=4, generator=3)
     c = find_map(post, method=method, steps=10, n_prior=200, k=4, generator=4)
@@ -139,8 +118,8 @@ def test_deterministic_under_seed(method):
     assert not torch.equal(a.points, c.points)
 
 
-def test_best_of_prior_is_top_k_of_prior_samples():
-    post = make_posterior()
+def test_best_of_prior_is_top_k_of_prior_samples(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     top = best_of_prior(post, n=300, k=5, generator=7)
     samples = post.sample_prior(300, generator=7)
     vals = post.log_prob(samples)
@@ -148,8 +127,8 @@ def test_best_of_prior_is_top_k_of_prior_samples():
     assert top.shape == (5, 7)
 
 
-def test_stop_reasons():
-    post = make_posterior()
+def test_stop_reasons(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     mode = torch.cat([MU_X, MU_Q])[None].repeat(2, 1)
     at_mode = find_map(post, mode, method="gd", steps=50)
     assert at_mode.stop_reason == "grad_tol" and at_mode.iterations == 0
@@ -182,8 +161,8 @@ def test_euclidean_and_sphere_only_manifolds():
     assert default_step_sizes(R3S3()) == [0.008, 0.005]
 
 
-def test_bad_input():
-    post = make_posterior()
+def test_bad_input(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     init = f64_init(post, 2)
     with pytest.raises(ValueError, match="method must be one of"):
         find_map(post, init, method="sgd")
@@ -213,8 +192,8 @@ def test_bad_input():
     assert find_map(post, init[0], steps=2).points.shape == (1, 7)
 
 
-def test_progress_callback():
-    post = make_posterior()
+def test_progress_callback(box_sphere_prior):
+    post = make_posterior(box_sphere_prior)
     seen: list[tuple[int, int]] = []
     find_map(post, f64_init(post, 2), steps=4, progress=lambda i, n: seen.append((i, n)))
     assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]

@@ -26,18 +26,6 @@ from bayesgrasp.perception.pointcloud import (
 K = np.array([[270.0, 0.0, 159.5], [0.0, 270.0, 119.5], [0.0, 0.0, 1.0]])
 
 
-def vgn_views(n: int = 6, radius: float = 0.6, polar_deg: float = 30.0) -> np.ndarray:
-    """``(n, 4, 4)`` T_world_camera on a circle aimed at (0.15, 0.15, 0)."""
-    target = np.array([0.15, 0.15, 0.0])
-    polar = np.deg2rad(polar_deg)
-    out = []
-    for k in range(n):
-        a = 2 * np.pi * k / n
-        eye = target + radius * np.array([np.sin(polar) * np.cos(a), np.sin(polar) * np.sin(a), np.cos(polar)])
-        out.append(look_at(eye, target))
-    return np.stack(out)
-
-
 def scene_points(shapes: list, views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Points of all views and the index of the shape each one lies on."""
     pts, ids = [], []
@@ -53,7 +41,7 @@ BOX = Box(center=(0.16, 0.13, 0.085), extent=(0.07, 0.04, 0.07), yaw=0.3)
 
 
 @pytest.fixture(scope="module")
-def scene() -> tuple[np.ndarray, np.ndarray]:
+def scene(vgn_views) -> tuple[np.ndarray, np.ndarray]:
     return scene_points([Plane((0, 0, 1), 0.05), BOX], vgn_views(3))
 
 
@@ -162,7 +150,7 @@ def test_voxel_downsample_gives_one_centroid_per_voxel() -> None:
         voxel_downsample(p, 0.0)
 
 
-def test_normals_of_a_rendered_box_face_the_camera() -> None:
+def test_normals_of_a_rendered_box_face_the_camera(vgn_views) -> None:
     T = vgn_views(1)[0]
     K2 = np.array([[135.0, 0.0, 79.5], [0.0, 135.0, 59.5], [0.0, 0.0, 1.0]])
     depth, ids = raycast_depth([Plane((0, 0, 1), 0.05), BOX], K2, T, 160, 120)
@@ -200,7 +188,7 @@ def test_min_area_rectangle_of_a_rotated_rectangle() -> None:
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.35, 0.8, 1.3, 2.6])
-def test_object_box_of_a_placed_box(yaw: float) -> None:
+def test_object_box_of_a_placed_box(yaw: float, vgn_views) -> None:
     box = Box(center=(0.14, 0.16, 0.05 + 0.025), extent=(0.08, 0.045, 0.05), yaw=yaw)
     pts, ids = scene_points([Plane((0, 0, 1), 0.05), box], vgn_views(3))
     obj, _ = remove_table(crop_box(pts)[0])

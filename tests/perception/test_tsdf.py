@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from bayesgrasp.perception.depth import Box, Plane, Sphere, look_at, raycast_depth
+from bayesgrasp.perception.depth import Box, Plane, Sphere, raycast_depth
 from bayesgrasp.perception.tsdf import FREE, OCCUPIED, UNKNOWN, TSDFVolume, fuse_views, object_box_from_tsdf
 
 # A 320 x 240 camera with the protocol's field of view; pixels (2.2 mm at 0.6 m)
@@ -16,24 +16,12 @@ TABLE = Plane((0.0, 0.0, 1.0), 0.05)
 SPHERE = Sphere((0.15, 0.15, 0.11), 0.045)
 
 
-def vgn_views(n: int = 6, radius: float = 0.6, polar_deg: float = 30.0) -> np.ndarray:
-    """``(n, 4, 4)`` T_world_camera: VGN's circle of views aimed at (0.15, 0.15, 0)."""
-    target = np.array([0.15, 0.15, 0.0])
-    polar = np.deg2rad(polar_deg)
-    out = []
-    for k in range(n):
-        a = 2 * np.pi * k / n
-        eye = target + radius * np.array([np.sin(polar) * np.cos(a), np.sin(polar) * np.sin(a), np.cos(polar)])
-        out.append(look_at(eye, target))
-    return np.stack(out)
-
-
 def render(shapes: list, views: np.ndarray) -> np.ndarray:
     return np.stack([raycast_depth(shapes, K, T, 320, 240)[0] for T in views])
 
 
 @pytest.fixture(scope="module")
-def sphere_scene() -> tuple[np.ndarray, np.ndarray]:
+def sphere_scene(vgn_views) -> tuple[np.ndarray, np.ndarray]:
     views = vgn_views()
     return render([TABLE, SPHERE], views), views
 
@@ -113,7 +101,7 @@ def test_voxel_states_of_the_sphere(sphere_volume: TSDFVolume) -> None:
 
 
 @pytest.mark.parametrize("yaw", [0.15, 0.7, 1.2])
-def test_object_box_from_a_40_grid(yaw: float) -> None:
+def test_object_box_from_a_40_grid(yaw: float, vgn_views) -> None:
     box = Box(center=(0.15, 0.14, 0.075), extent=(0.08, 0.04, 0.05), yaw=yaw)
     views = vgn_views()
     vol = fuse_views(render([TABLE, box], views), K, views, behind_weight="linear")
@@ -124,7 +112,7 @@ def test_object_box_from_a_40_grid(yaw: float) -> None:
     assert np.allclose(sorted(ob.extent[:2]), sorted(box.extent[:2]), atol=7.5e-3)
 
 
-def test_shadow_weighting_matters_on_a_thin_box() -> None:
+def test_shadow_weighting_matters_on_a_thin_box(vgn_views) -> None:
     # Views from the other side mark voxels next to a 3 cm box as occupied
     # (they lie in its shadow); the constant (Open3D) weighting grows the box,
     # the linear ramp keeps it within a few millimetres.

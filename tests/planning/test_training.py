@@ -134,6 +134,15 @@ def test_cli_train_grasp_and_snre(data6, tmp_path):
     assert rc == 0
     res = json.loads((tmp_path / "snre" / "snre.json").read_text())
     assert res["rounds"][0]["name"] == "p_1" and (tmp_path / "snre" / "round1" / "model.pt").is_file()
+    # The round's grasps were drawn from the mixture, some by the round-0 model's posterior itself.
+    from bayesgrasp.planning.sequential import component_rates
+
+    round_data = tmp_path / "snre" / "round1" / "data"
+    drawn = component_rates(round_data)
+    assert set(drawn) == {"occupancy_prior", "posterior"}, drawn
+    assert drawn["posterior"]["grasps"] >= 1 and drawn["occupancy_prior"]["grasps"] >= 1, drawn
+    manifest = (round_data / "manifest.json").read_text()
+    assert checkpoint.read_metadata(stem)["sha256"] in manifest  # the posterior named is that model's
     assert main(["train-grasp", "--data", str(tmp_path / "nope"), "--out", str(stem), "--no-progress"]) == 2
 
 

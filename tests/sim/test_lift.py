@@ -246,9 +246,22 @@ def test_early_exit_agrees_with_full_simulation(panda_box) -> None:
 
 
 def test_results_are_well_formed(panda_box) -> None:
-    world, hand, _ = panda_box
-    r = lift_test(world, hand, top_down(0.05, 0.05, 0.25))
-    assert isinstance(r, LiftResult) and r.reason in REASONS and r.time_s >= 0
+    """Each kind of outcome fills every field consistently (label iff success, the body it names, the width)."""
+    world, hand, box = panda_box
+    cases = {
+        "success": (top_down(*CENTRE, PANDA_Z), box),
+        "closed_on_nothing": (top_down(0.05, 0.05, 0.25), None),
+        "collision_at_spawn": (top_down(0.05, 0.05, TABLE_HEIGHT - 0.02), world.table_id),
+    }
+    for want, (T, body) in cases.items():
+        r = lift_test(world, hand, T)
+        assert isinstance(r, LiftResult) and r.reason == want, (want, r)
+        assert isinstance(r.label, bool) and r.label == (want == "success") and r.valid
+        assert r.object_id == body, (want, r.object_id)
+        assert 0.0 <= r.width <= hand.spec.max_opening + 1e-6
+        assert isinstance(r.n_steps, int) and (r.n_steps == 0) == r.early_exit, (want, r)
+        assert r.time_s >= 0
+    assert set(cases) <= set(REASONS)
 
 
 def test_bad_inputs_are_refused(panda_box) -> None:

@@ -185,12 +185,20 @@ def test_corner_plot_grid_with_hidden_upper_triangle():
 
 
 def test_corner_plot_diagonal_density_integrates_to_one():
+    """The area under each drawn diagonal histogram is 1, and its steps are the data's density."""
     x = _x_samples(1000)
-    fig = corner_plot(x, bins=25, ranges=[(0.1, 0.2), (0.04, 0.2), (0.06, 0.1)])
-    ax = fig.axes[0]
-    heights, edges = np.histogram(x[:, 0], bins=np.linspace(0.1, 0.2, 26), density=True)
-    assert np.sum(heights * np.diff(edges)) == pytest.approx(1.0)
-    assert ax.get_xlim() == (0.1, 0.2)
+    ranges = [(0.1, 0.2), (0.04, 0.2), (0.06, 0.1)]
+    fig = corner_plot(x, bins=25, ranges=ranges)
+    for i, (lo, hi) in enumerate(ranges):
+        ax = fig.axes[i * 3 + i]
+        assert ax.get_xlim() == (lo, hi)
+        (patch,) = [p for p in ax.patches if len(p.get_path().vertices) > 4]  # the filled step outline
+        v = patch.get_path().vertices
+        area = 0.5 * abs(np.dot(v[:, 0], np.roll(v[:, 1], 1)) - np.dot(v[:, 1], np.roll(v[:, 0], 1)))
+        assert area == pytest.approx(1.0, rel=1e-6), i
+        heights, _ = np.histogram(x[:, i], bins=np.linspace(lo, hi, 26), density=True)
+        drawn = np.unique(np.round(v[:, 1], 9))
+        assert set(np.round(heights[heights > 0], 9)) <= set(drawn), i
 
 
 def test_corner_plot_rejects_bad_input():
