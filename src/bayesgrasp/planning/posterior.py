@@ -100,6 +100,7 @@ from bayesgrasp.distributions.occupancy_prior import (
 )
 from bayesgrasp.geometry.hand import PANDA_MAX_OPENING
 from bayesgrasp.geometry.manifolds import Manifold
+from bayesgrasp.inference.calibration import Calibrator, as_calibrator
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.models.checkpoint import (
     module_from_config,
@@ -132,6 +133,9 @@ class GraspModel(nn.Module):
         n_points: size of the point cloud P.
         max_opening: gripper opening reported as each grasp's width, m.
         success_rate: p(S = 1 | obs) for unlabelled ratios (else None).
+        calibrator: optional fitted :class:`~bayesgrasp.inference.calibration.Calibrator` (or its
+            ``to_dict()``), stored in the checkpoint's config, applied to every p(S = 1 | h, obs)
+            reported (:meth:`GraspPosterior.success_probability`); None: the raw estimate.
     """
 
     def __init__(
@@ -147,6 +151,7 @@ class GraspModel(nn.Module):
         n_points: int = N_POINTS,
         max_opening: float = PANDA_MAX_OPENING,
         success_rate: float | None = None,
+        calibrator: Calibrator | dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         if dof not in (4, 6):
@@ -186,6 +191,7 @@ class GraspModel(nn.Module):
         self.n_points = n_points
         self.max_opening = float(max_opening)
         self.success_rate = None if success_rate is None else float(success_rate)
+        self.calibrator = as_calibrator(calibrator)
 
     def get_config(self) -> dict[str, Any]:
         return {
@@ -199,6 +205,7 @@ class GraspModel(nn.Module):
             "n_points": self.n_points,
             "max_opening": self.max_opening,
             "success_rate": self.success_rate,
+            **({} if self.calibrator is None else {"calibrator": self.calibrator.to_dict()}),
         }
 
     @classmethod
@@ -279,6 +286,7 @@ class GraspPosterior:
         self.success_rate = success_rate
         self.points = points
         self.planes: Any | None = None  # the encoded observation, when built from a model
+        self.calibrator: Calibrator | None = None  # applied by success_probability (the model's, if any)
         self.posterior = Posterior(prior, lambda h: log_ratio_fn(h, 1.0), manifold, chunk_size=chunk_size)
 
     # ------------------------------------------------------------------ build
@@ -341,6 +349,7 @@ class GraspPosterior:
             max_opening=model.max_opening, labelled=labelled, success_rate=model.success_rate, points=points,
         )
         post.planes = planes
+        post.calibrator = model.calibrator
         return post
 
     # ---------------------------------------------------------------- density
@@ -404,12 +413,17 @@ class GraspPosterior:
         return torch.where(den > 0, num / den.clamp_min(1e-300), torch.zeros_like(num))
 
     def success_probability(self, h: torch.Tensor, success_rate: float) -> torch.Tensor:
-        """p(S = 1 | h, obs) given p(S = 1 | obs) = ``success_rate``: (*, D) -> (*,) in [0, 1]."""
+        """p(S = 1 | h, obs) given p(S = 1 | obs) = ``success_rate``: (*, D) -> (*,) in [0, 1].
+
+        Mapped through :attr:`calibrator` when there is one (a model's stored calibrator)."""
         if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
             raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
         with torch.no_grad():
             r1 = torch.exp(self.log_ratio(h, 1.0).to(torch.float64))
             if not self.labelled:
-                return (r1 * success_rate).clamp(max=1.0)
+                return self._calibrated((r1 * success_rate).clamp(max=1.0))
             r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
-        return self._normalised_success(r1, r0, float(success_rate))
+        return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
+
+    def _calibrated(self, p: torch.Tensor) -> torch.Tensor:
+        return p if self.calibrator is None else self.calibrator(p)

@@ -8,11 +8,14 @@
 - ``frames``: the numbers behind them (longitude/latitude of directions,
   spherical KDE, gripper segments), drawing nothing.
 - ``coverage``: :func:`plot_coverage` (expected-coverage diagnostic).
+- ``calibration``: :func:`reliability_figure`, :func:`reliability_comparison`
+  (reliability diagrams with the ECE).
 
 Every figure function returns a :class:`matplotlib.figure.Figure` (built
 without pyplot) and saves it when given ``path``.
 """
 
+from bayesgrasp.viz.calibration import reliability_comparison, reliability_figure
 from bayesgrasp.viz.coverage import plot_coverage
 from bayesgrasp.viz.frames import (
     approach_directions,
@@ -39,6 +42,8 @@ from bayesgrasp.viz.scene import (
 )
 
 __all__ = [
+    "reliability_comparison",
+    "reliability_figure",
     "plot_coverage",
     "approach_directions",
     "canonicalize_quat_xyzw",

@@ -1,0 +1,102 @@
+"""A GraspModel may carry a fitted calibrator in its checkpoint: plan() reports calibrated p(S = 1 | h, obs).
+
+Without one (the shipped models) nothing changes: the config has no ``calibrator``
+key (so the pinned checksums hold) and the posterior returns the raw estimate itself.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bayesgrasp.inference.calibration import IsotonicCalibrator, TemperatureCalibrator, calibrator_from_dict
+from bayesgrasp.models import checkpoint
+from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+from bayesgrasp.planning import GraspModel, GraspPosterior, plan
+
+SMALL_RATIO = dict(feature_dim=8, resolution=16, reduced_dim=4, hidden=(16,))
+OPTIONS = dict(n_prior=200, k=5, steps=5, n_alternatives=5)
+MODELS = Path(checkpoint.__file__).parent  # the shipped models
+
+
+def tiny_model(calibrator=None, *, labelled: bool = True) -> GraspModel:
+    occ = ConvOccupancyNetwork(feature_dim=8, resolution=16, hidden=8, unet_channels=(8, 8), decoder_hidden=8, init_seed=0)
+    ratio = grasp_ratio_ensemble(4, 2, seed=3, labelled=labelled, **SMALL_RATIO)
+    return GraspModel(occ, ratio, 4, n_points=256, labelled=labelled, success_rate=None if labelled else 0.05,
+                      calibrator=calibrator)
+
+
+def cloud(seed: int = 0) -> np.ndarray:
+    """A box of points standing on the table in the middle of the workspace."""
+    g = np.random.default_rng(seed)
+    c, h = np.array([0.15, 0.15, 0.04]), np.array([0.03, 0.02, 0.035])
+    return (c + g.uniform(-1, 1, size=(512, 3)) * h).astype(np.float32)
+
+
+def temperature(t: float, b: float) -> TemperatureCalibrator:
+    return calibrator_from_dict({"kind": "temperature", "format_version": 1, "n_fit": 100, "temperature": t,
+                                 "bias": b, "fit_bias": True, "eps": 1e-6})
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_plan_applies_the_stored_calibrator(tmp_path, labelled):
+    raw_model = tiny_model(labelled=labelled)
+    cal = temperature(2.5, -1.0)
+    checkpoint.save(tiny_model(cal, labelled=labelled), tmp_path / "cal")
+    model = checkpoint.load(tmp_path / "cal")
+    assert isinstance(model.calibrator, TemperatureCalibrator)
+    assert model.calibrator.to_dict() == cal.to_dict()
+    raw = plan(cloud(), raw_model, generator=0, **OPTIONS)
+    out = plan(cloud(), model, generator=0, **OPTIONS)
+    # the calibrator changes the reported probability only, not the plan
+    assert len(out.grasps) == len(raw.grasps) >= 1
+    for a, b in zip(raw.grasps, out.grasps):
+        assert np.array_equal(a.T_world_grasp, b.T_world_grasp) and a.log_posterior == b.log_posterior
+    p_raw = np.array([g.success_probability for g in raw.grasps])
+    p_cal = np.array([g.success_probability for g in out.grasps])
+    assert np.allclose(p_cal, cal(p_raw), rtol=0, atol=1e-12)
+    assert np.abs(p_cal - p_raw).max() > 1e-3
+
+
+def test_without_a_calibrator_nothing_changes():
+    model = tiny_model()
+    assert model.calibrator is None and "calibrator" not in model.get_config()
+    post = GraspPosterior.from_model(model, cloud(), rng=0)
+    assert post.calibrator is None
+    h = post.prior.sample((16,), generator=1)
+    p = torch.rand(16, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    assert post._calibrated(p) is p
+    # the shipped models carry none: their configs (and pinned checksums) are today's
+    for name in ("grasp4_default", "grasp6_default"):
+        meta = checkpoint.read_metadata(MODELS / name)
+        assert meta["class"] == "GraspModel" and "calibrator" not in meta["config"]
+    # and a model given one reports g(raw) at the same h
+    post.calibrator = IsotonicCalibrator().fit(np.linspace(0, 1, 40), np.arange(40) >= 20)
+    rate = 0.3
+    raw = GraspPosterior.from_model(model, cloud(), rng=0).success_probability(h, rate)
+    assert torch.allclose(post.success_probability(h, rate), post.calibrator(raw), atol=0)
+
+
+def test_the_checksum_covers_the_calibrator(tmp_path):
+    checkpoint.save(tiny_model(temperature(2.0, 0.0)), tmp_path / "m")
+    path = tmp_path / "m.json"
+    meta = json.loads(path.read_text())
+    assert meta["config"]["calibrator"]["temperature"] == 2.0
+    meta["config"]["calibrator"]["temperature"] = 1.0
+    path.write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="config.calibrator"):
+        checkpoint.load(tmp_path / "m")
+
+
+def test_bad_calibrators_are_refused():
+    with pytest.raises(TypeError, match="calibrator must be"):
+        tiny_model(calibrator=0.5)
+    with pytest.raises(ValueError, match="not fitted"):
+        tiny_model(calibrator=TemperatureCalibrator())
+    with pytest.raises(ValueError, match="unknown calibrator kind"):
+        tiny_model(calibrator={"kind": "beta"})
