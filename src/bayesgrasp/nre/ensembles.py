@@ -14,7 +14,7 @@ Combination rules for K members with outputs ``l_k = log r_k``:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -54,6 +54,18 @@ class RatioEnsemble(nn.Module):
     they also need those methods and an int ``x_embedded_features``.  The
     ensemble's x embedding is the members' embeddings concatenated along the
     last axis, (*, sum_k E_k), so it broadcasts and indexes like one tensor.
+
+    Batched evaluation: when the members' class has a classmethod
+    ``stack(members, *, detach) -> batched form or None`` (e.g.
+    :meth:`~bayesgrasp.nre.grasp_estimators.GraspRatioEstimator.stack`),
+    ``forward_embedded`` evaluates all members in one batched pass instead of
+    member by member (equal up to float round-off).  The batched form is built
+    from the members on first use and rebuilt whenever a parameter changes
+    (new storage or an in-place update; after replacing a layer inside a
+    member, call :meth:`clear_stacked`); when gradients to the parameters may
+    be needed (grad mode on and a parameter requires grad) it is built afresh
+    from differentiable views, so training through the ensemble is unchanged.
+    ``member_log_r_embedded(..., batched=False)`` is the member-by-member form.
     """
 
     def __init__(self, members: Sequence[nn.Module], combine: str = "mean_ratio") -> None:
@@ -71,6 +83,8 @@ class RatioEnsemble(nn.Module):
         sizes = [getattr(m, "x_embedded_features", None) for m in members]
         self._embed_sizes: list[int] | None = sizes if all(isinstance(s, int) for s in sizes) else None  # type: ignore[assignment]
         self.x_embedded_features = sum(self._embed_sizes) if self._embed_sizes is not None else None
+        self._stacked_cache: tuple[tuple[Any, ...], Any] | None = None
+        self._param_list: tuple[tuple[int, ...], list[nn.Parameter]] | None = None
 
     def member_log_r(self, theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Per-member log r: theta (*a, D), x (*b, X) -> (K, broadcast(*a, *b))."""
@@ -90,14 +104,92 @@ class RatioEnsemble(nn.Module):
         self._need_embedding_api()
         return torch.cat([m.embed_x(x) for m in self.members], dim=-1)
 
-    def forward_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
-        """theta (*a, D), x_embedded (*b, sum_k E_k) -> (broadcast(*a, *b),)."""
+    def _parameters_cached(self) -> list[nn.Parameter]:
+        # Walking the module tree costs ~0.5 ms per call: list the parameters once per set of members.
+        ids = tuple(id(m) for m in self.members)
+        if self._param_list is None or self._param_list[0] != ids:
+            self._param_list = (ids, list(self.parameters()))
+        return self._param_list[1]
+
+    def _parameter_key(self) -> tuple[Any, ...]:
+        return tuple((id(p), p.data_ptr(), p._version, p.dtype, p.device) for p in self._parameters_cached())
+
+    def clear_stacked(self) -> None:
+        """Forget the batched form and the parameter list (after replacing a layer inside a member)."""
+        self._stacked_cache = None
+        self._param_list = None
+
+    def stacked(self, *, detach: bool = True) -> Any | None:
+        """The members' batched form (see the class docstring), or None when they cannot be stacked.
+
+        With ``detach=True`` (inference) it is cached and rebuilt only when a
+        parameter changed; ``detach=False`` builds differentiable views afresh.
+        """
+        first = self.members[0]
+        stack = getattr(type(first), "stack", None)
+        if not callable(stack) or any(type(m) is not type(first) for m in self.members):
+            return None
+        if not detach:
+            return stack(list(self.members), detach=False)
+        key = self._parameter_key()
+        if self._stacked_cache is None or self._stacked_cache[0] != key:
+            self._stacked_cache = (key, stack(list(self.members), detach=True))
+        return self._stacked_cache[1]
+
+    def _needs_parameter_grad(self) -> bool:
+        return torch.is_grad_enabled() and any(p.requires_grad for p in self._parameters_cached())
+
+    def member_log_r_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor, *, batched: bool = True) -> torch.Tensor:
+        """Per-member log r: theta (*a, D), x_embedded (*b, sum_k E_k) -> (K, broadcast(*a, *b)).
+
+        ``batched=True`` evaluates the members in one pass where they can be
+        stacked; ``batched=False`` calls them one by one.
+        """
         sizes = self._need_embedding_api()
         check_tensor(x_embedded, "x_embedded")
         check_last_dim(x_embedded, sum(sizes), "x_embedded")
+        if batched:
+            stacked = self.stacked(detach=not self._needs_parameter_grad())
+            if stacked is not None:
+                return stacked.member_log_r_embedded(theta, x_embedded)
         parts = x_embedded.split(sizes, dim=-1)
-        log_r = torch.stack([m.forward_embedded(theta, e) for m, e in zip(self.members, parts)])
-        return combine_log_ratios(log_r, self.combine)
+        return torch.stack([m.forward_embedded(theta, e) for m, e in zip(self.members, parts)])
+
+    def forward_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
+        """theta (*a, D), x_embedded (*b, sum_k E_k) -> (broadcast(*a, *b),)."""
+        return combine_log_ratios(self.member_log_r_embedded(theta, x_embedded), self.combine)
+
+    def embedded_evaluator(self, x_embedded: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """log r against one fixed embedded observation, for inference: theta (*, D) -> (*,).
+
+        x_embedded: (sum_k E_k,) or (1, sum_k E_k).  The parameters are read
+        detached (no gradient reaches them; gradients with respect to theta
+        flow), the observation's stacked planes are prepared once, and the
+        batched form follows parameter changes.  Members that cannot be
+        stacked are evaluated by :meth:`forward_embedded`.
+        """
+        sizes = self._need_embedding_api()
+        check_tensor(x_embedded, "x_embedded")
+        check_last_dim(x_embedded, sum(sizes), "x_embedded")
+        if x_embedded.numel() != sum(sizes):
+            raise ValueError(f"x_embedded must hold one observation, got shape {tuple(x_embedded.shape)}")
+        x_one = x_embedded.detach().reshape(1, -1)
+        if self.stacked(detach=True) is None:
+            return lambda theta: self.forward_embedded(theta, x_one[0])
+        prepared: dict[str, Any] = {}
+
+        def log_r(theta: torch.Tensor) -> torch.Tensor:
+            stacked = self.stacked(detach=True)
+            if prepared.get("stacked") is not stacked:  # first call, or the parameters changed
+                prepared["stacked"] = stacked
+                prepared["planes"] = stacked.stacked_planes(x_one).map(lambda p: p.contiguous())
+            theta = stacked.check_theta(theta)
+            shape = theta.shape[:-1]
+            flat = theta.reshape(1, -1, theta.shape[-1])
+            out = stacked.member_log_r_planes(flat, prepared["planes"])  # (K, 1, M)
+            return combine_log_ratios(out.reshape(out.shape[0], *shape), self.combine)
+
+        return log_r
 
     def get_config(self) -> dict[str, Any]:
         return {"members": [module_to_config(m) for m in self.members], "combine": self.combine}

@@ -42,7 +42,7 @@ of these (:func:`grasp_ratio_ensemble`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -53,13 +53,14 @@ from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET, gra
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.nre.ensembles import RatioEnsemble
-from bayesgrasp.perception.features import local_features_s1, local_features_s3
+from bayesgrasp.perception.features import box_offsets, local_features_s1, local_features_s3
 from bayesgrasp.perception.occupancy import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
 
 __all__ = [
     "planes_to_tensor",
     "tensor_to_planes",
     "GraspRatioEstimator",
+    "StackedGraspEstimators",
     "grasp_ratio_ensemble",
 ]
 
@@ -77,6 +78,36 @@ def tensor_to_planes(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> 
     if x.dim() != 5 or x.shape[1] != 3:
         raise ValueError(f"x must have shape (B, 3, C, R, R), got {tuple(x.shape)}")
     return FeaturePlanes(x[:, 0], x[:, 1], x[:, 2], low.to(x.dtype), high.to(x.dtype))
+
+
+def _grouped_by_observation(
+    theta: torch.Tensor,
+    x_embedded: torch.Tensor,
+    evaluate: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+) -> torch.Tensor:
+    """Broadcast theta (*a, T) against x_embedded (*b, E), evaluate per observation, restore the order.
+
+    ``evaluate(grouped (n_obs, M, T), x_obs (n_obs, E)) -> (*lead, n_obs, M)``
+    (``lead`` e.g. the K members of a stacked ensemble); returns
+    ``(*lead, broadcast(*a, *b))``.  Every observation appears equally often in
+    a broadcast, so the grasps can be grouped by observation into one batch.
+    """
+    a, b = theta.shape[:-1], x_embedded.shape[:-1]
+    try:
+        shape = torch.broadcast_shapes(a, b)
+    except RuntimeError as err:
+        raise ValueError(f"theta batch shape {tuple(a)} does not broadcast with x batch shape {tuple(b)}") from err
+    n_obs = math.prod(b)
+    t = theta.expand(*shape, theta.shape[-1]).reshape(-1, theta.shape[-1])
+    if n_obs == 1:
+        out = evaluate(t.unsqueeze(0), x_embedded.reshape(1, -1))
+        return out.reshape(tuple(out.shape[:-2]) + tuple(shape))
+    obs_index = torch.arange(n_obs, device=theta.device).reshape(b).expand(shape).reshape(-1)
+    order = torch.argsort(obs_index, stable=True)
+    grouped = t[order].reshape(n_obs, -1, theta.shape[-1])
+    out_sorted = evaluate(grouped, x_embedded.reshape(n_obs, -1))
+    out_sorted = out_sorted.reshape(*out_sorted.shape[:-2], -1)
+    return out_sorted[..., torch.argsort(order)].reshape(tuple(out_sorted.shape[:-1]) + tuple(shape))
 
 
 def _ints(value: int | Sequence[int], n: int, name: str) -> tuple[int, ...]:
@@ -261,31 +292,160 @@ class GraspRatioEstimator(nn.Module):
         theta = self._check_theta(theta)
         x_embedded = check_tensor(x_embedded, "x_embedded")
         check_last_dim(x_embedded, self.x_embedded_features, "x_embedded")
-        a, b = theta.shape[:-1], x_embedded.shape[:-1]
-        try:
-            shape = torch.broadcast_shapes(a, b)
-        except RuntimeError as err:
-            raise ValueError(f"theta batch shape {tuple(a)} does not broadcast with x batch shape {tuple(b)}") from err
         dtype = self.mix.weight.dtype
-        theta = theta.to(dtype)
-        n_obs = math.prod(b)
-        t = theta.expand(*shape, self.theta_dim).reshape(-1, self.theta_dim)
-        if n_obs == 1:
-            planes = self.embedded_planes(x_embedded.reshape(1, -1).to(dtype))
-            out = self.mlp(self.features(planes, t.unsqueeze(0))).reshape(shape)
-            return out
-        # Several observations: group the grasps by observation (each one
-        # appears equally often in a broadcast), evaluate, restore the order.
-        obs_index = torch.arange(n_obs, device=theta.device).reshape(b).expand(shape).reshape(-1)
-        order = torch.argsort(obs_index, stable=True)
-        planes = self.embedded_planes(x_embedded.reshape(n_obs, -1).to(dtype))
-        grouped = t[order].reshape(n_obs, -1, self.theta_dim)
-        out_sorted = self.mlp(self.features(planes, grouped)).reshape(-1)
-        return out_sorted[torch.argsort(order)].reshape(shape)
+
+        def evaluate(grouped: torch.Tensor, x_obs: torch.Tensor) -> torch.Tensor:
+            planes = self.embedded_planes(x_obs.to(dtype))
+            return self.mlp(self.features(planes, grouped))[..., 0]
+
+        return _grouped_by_observation(theta.to(dtype), x_embedded, evaluate)
 
     def forward(self, theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """theta (*a, T), stacked planes x (*b, 3, C, R, R) -> log r (broadcast(*a, *b),)."""
         return self.forward_embedded(theta, self.embed_x(x))
+
+    @classmethod
+    def stack(cls, members: Sequence[nn.Module], *, detach: bool = True) -> StackedGraspEstimators | None:
+        """The batched form of ``members`` (:class:`StackedGraspEstimators`), or None if they cannot be stacked.
+
+        :class:`~bayesgrasp.nre.ensembles.RatioEnsemble` calls this to evaluate
+        its members in one pass.
+        """
+        if not StackedGraspEstimators.compatible(members):
+            return None
+        return StackedGraspEstimators(members, detach=detach)  # type: ignore[arg-type]
+
+
+class StackedGraspEstimators:
+    """K :class:`GraspRatioEstimator` members of one configuration evaluated as one batched module.
+
+    The members differ only in their weights (and seeds), so every member reads
+    its features at the same points: their reduced planes are stacked along the
+    channel axis, (B, K C', R, R), and sampled by one ``grid_sample`` per plane
+    for all members, and the K MLPs run as batched matrix products with the
+    weights stacked to (K, in, out).  The output equals the members' own
+    ``forward_embedded`` up to float round-off (the sums of the matrix products
+    may be taken in another order).  Built from the members as they are
+    (:meth:`GraspRatioEstimator.stack`); the checkpoint format is the members'.
+
+    Args:
+        members: K >= 1 estimators with equal configurations up to ``seed``.
+        detach: read the weights detached (inference: no gradient reaches the
+            parameters; gradients with respect to theta still flow).  With
+            ``detach=False`` the stacked weights are differentiable views of
+            the members' (training through the ensemble).
+    """
+
+    def __init__(self, members: Sequence[GraspRatioEstimator], *, detach: bool = True) -> None:
+        members = list(members)
+        if not members:
+            raise ValueError("members must hold at least one estimator")
+        if not self.compatible(members):
+            raise ValueError("members must be GraspRatioEstimators with one configuration (up to seed), dtype and device")
+        first = members[0]
+        self.first = first
+        self.k = len(members)
+        self.dof = first.dof
+        self.theta_dim = first.theta_dim
+        self.x_embedded_features = first.x_embedded_features
+        self.reduced_dim = first.reduced_dim
+        self.resolution = first.resolution
+
+        def get(t: torch.Tensor) -> torch.Tensor:
+            return t.detach() if detach else t
+
+        linears = [[layer for layer in m.mlp if isinstance(layer, nn.Linear)] for m in members]
+        # (K, in, out) and (K, 1, out) per layer, for baddbmm.
+        self.weights = [torch.stack([get(ls[i].weight) for ls in linears]).transpose(1, 2) for i in range(len(linears[0]))]
+        self.biases = [torch.stack([get(ls[i].bias) for ls in linears])[:, None, :] for i in range(len(linears[0]))]
+        self.dtype = first.mix.weight.dtype
+        self.box_offsets = box_offsets(first.box_size, first.box_k, centre=first.box_centre, dtype=self.dtype,
+                                       device=first.mix.weight.device)  # (kx, ky, kz, 3)
+
+    @staticmethod
+    def compatible(members: Sequence[nn.Module]) -> bool:
+        """Whether ``members`` can be stacked: GraspRatioEstimators, equal configs up to seed, one dtype/device."""
+        if not members or not all(type(m) is GraspRatioEstimator for m in members):
+            return False
+        def key(m: GraspRatioEstimator) -> tuple[Any, ...]:
+            cfg = {k: v for k, v in m.get_config().items() if k != "seed"}
+            layers = tuple(type(layer).__name__ for layer in m.mlp)
+            return (repr(sorted(cfg.items())), layers, m.mix.weight.dtype, m.mix.weight.device)
+        k0 = key(members[0])  # type: ignore[arg-type]
+        return all(key(m) == k0 for m in members[1:])  # type: ignore[arg-type]
+
+    # ----------------------------------------------------------- observation
+    def stacked_planes(self, x_embedded: torch.Tensor) -> FeaturePlanes:
+        """Concatenated member embeddings (B, K E) -> planes (B, K C', R, R), member-major channels."""
+        r, c = self.resolution, self.reduced_dim
+        t = x_embedded.reshape(-1, self.k, 3, c, r, r).to(self.dtype).transpose(1, 2)
+        return tensor_to_planes(t.reshape(-1, 3, self.k * c, r, r), self.first.low, self.first.high)
+
+    # ----------------------------------------------------------------- grasps
+    def features(self, planes: FeaturePlanes, theta: torch.Tensor) -> torch.Tensor:
+        """MLP inputs of every member: theta (B, M, T), stacked planes (B, K C', R, R) -> (K, B, M, F).
+
+        The same layout per member as :meth:`GraspRatioEstimator.features`.
+        """
+        est, k, c = self.first, self.k, self.reduced_dim
+        h = theta[..., : est.h_dim]
+        x = h[..., :3]
+        lead = theta.shape[:-1]  # (B, M)
+        if est.dof == 4:
+            psi = planes.sample(grasp_point(h, est.fingertip_offset))  # (B, M, K C')
+            local = local_features_s1(planes, x, h[..., 3:5], size=est.crop_size, k=est.crop_k)
+            # (B, M, K C', k, k) -> (B, M, K, C' k k): member k's own flattened crop.
+            local = local.reshape(*lead, k, -1)
+            pose = [est._pose_features(h)]
+        else:
+            # As GraspRatioEstimator.features, with one rotation matrix per grasp for the pose
+            # feature and the box, and psi at c(h) and on the box read by one grid_sample per plane.
+            rot = quat_xyzw_to_matrix(h[..., 3:7])  # (B, M, 3, 3)
+            box = x[..., None, None, None, :] + torch.einsum("bmij,xyzj->bmxyzi", rot, self.box_offsets)
+            points = torch.cat([grasp_point(h, est.fingertip_offset).unsqueeze(-2), box.reshape(*lead, -1, 3)], dim=-2)
+            sampled = planes.sample_normalized(planes.normalize(points))  # (B, M, 1 + cells, K C')
+            psi = sampled[..., 0, :]
+            cells = sampled.shape[-2] - 1
+            # (B, M, cells, K, C') -> (B, M, K, C' * cells): member k's own flattened box, channel-major.
+            local = sampled[..., 1:, :].reshape(*lead, cells, k, c).permute(0, 1, 3, 4, 2).reshape(*lead, k, c * cells)
+            pos = 2.0 * (x - est.low.to(h.dtype)) / (est.high - est.low).to(h.dtype) - 1.0
+            pose = [torch.cat([pos, rot.flatten(-2)], dim=-1)]
+        if est.labelled:
+            pose.append(theta[..., est.h_dim :])
+        pose_t = torch.cat(pose, dim=-1)
+        shared = pose_t.unsqueeze(-2).expand(*lead, k, pose_t.shape[-1])
+        feats = torch.cat([shared, psi.reshape(*lead, k, c), local], dim=-1)  # (B, M, K, F)
+        return feats.movedim(-2, 0)
+
+    def mlp(self, feats: torch.Tensor) -> torch.Tensor:
+        """The K MLPs at once: (K, *, F) -> (K, *)."""
+        lead = feats.shape[1:-1]
+        net = feats.reshape(self.k, -1, feats.shape[-1])
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            net = torch.baddbmm(b, net, w)
+            if i < last:
+                net = torch.relu(net)
+        return net.reshape(self.k, *lead)
+
+    def member_log_r_planes(self, theta: torch.Tensor, planes: FeaturePlanes) -> torch.Tensor:
+        """Per-member log r of grasps theta (B, M, T) against stacked planes (B, ...) -> (K, B, M); no checks."""
+        return self.mlp(self.features(planes, theta.to(self.dtype)))
+
+    def member_log_r_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
+        """theta (*a, T), concatenated embeddings (*b, K E) -> per-member log r (K, broadcast(*a, *b))."""
+        theta = self.first._check_theta(theta)
+        x_embedded = check_tensor(x_embedded, "x_embedded")
+        check_last_dim(x_embedded, self.k * self.x_embedded_features, "x_embedded")
+
+        def evaluate(grouped: torch.Tensor, x_obs: torch.Tensor) -> torch.Tensor:
+            return self.member_log_r_planes(grouped, self.stacked_planes(x_obs))
+
+        return _grouped_by_observation(theta.to(self.dtype), x_embedded, evaluate)
+
+    def check_theta(self, theta: torch.Tensor) -> torch.Tensor:
+        """The members' theta check (shape (*, T), finite, unit rotation part)."""
+        return self.first._check_theta(theta)
 
 
 def grasp_ratio_ensemble(dof: int, n_members: int = 5, *, seed: int = 0, combine: str = "mean_ratio", **kwargs: Any) -> RatioEnsemble:

@@ -334,6 +334,10 @@ class GraspPosterior:
         prior = OccupancyGraspPrior(point_prior, model.dof, fingertip_offset=model.fingertip_offset)
         ratio = model.ratio
         labelled = model.labelled
+        # An ensemble evaluates its members in one batched pass against planes prepared once here.
+        make_evaluator = getattr(ratio, "embedded_evaluator", None)
+        evaluate: Callable[[torch.Tensor], torch.Tensor] = make_evaluator(x_emb) if callable(make_evaluator) \
+            else (lambda theta: ratio.forward_embedded(theta, x_emb))
 
         def log_ratio_fn(h: torch.Tensor, success: float) -> torch.Tensor:
             if labelled:
@@ -342,7 +346,7 @@ class GraspPosterior:
                 theta = h.to(dtype)
             else:
                 raise ValueError("an unlabelled ratio only evaluates S = 1")
-            return ratio.forward_embedded(theta, x_emb).to(h.dtype)
+            return evaluate(theta).to(h.dtype)
 
         post = cls(
             prior, log_ratio_fn, prior.manifold, model.dof, T_world_workspace=T_ww,
