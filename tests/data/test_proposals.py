@@ -288,3 +288,28 @@ def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_hig
         RatioPosteriorProposal(str(tmp_path / "m"), dof=6, sha256="0" * 64).sample(2, 0, ctx)
     with pytest.raises(ValueError, match="6-DoF model"):
         RatioPosteriorProposal(str(tmp_path / "m"), dof=4).sample(2, 0, ctx)
+
+
+def test_occupancy_prior_proposal_never_reuses_a_freed_contexts_prior() -> None:
+    """Regression: the per-context cache was keyed by id(ctx); a later scene's context allocated at a
+    freed one's address got the earlier scene's prior (wrong log_q in the dataset, order-dependent).
+    Contexts made and dropped in turn must each get their own prior. (The address reuse itself depends
+    on the allocator: it showed as tests/planning/test_training.py failing after tests/cli, w > 2.)"""
+    from bayesgrasp.data.proposals import OccupancyPriorProposal
+
+    base = _box_cloud()
+    clouds = [base.points + torch.tensor([dx, 0.0, 0.0], dtype=torch.float64) for dx in (0.0, 0.06, -0.06)]
+    obs = [{"points": p.numpy().astype("float32")} for p in clouds]
+    truth = []
+    for k, (p, o) in enumerate(zip(clouds, obs)):  # fresh proposals: each scene's own prior
+        ctx = ProposalContext(p, base.normals, o)
+        b = OccupancyPriorProposal(6, n_normalizer=4096).sample(200, k, ctx)
+        truth.append((b.h, b.log_q))
+        del ctx
+    prop = OccupancyPriorProposal(6, n_normalizer=4096)
+    for (p, o), (h, log_q) in zip(zip(clouds, obs), truth):
+        ctx = ProposalContext(p, base.normals, o)
+        torch.testing.assert_close(prop.log_prob(h, ctx), log_q)
+        # Holding the context in the cache also keeps its address from being reused while cached.
+        assert prop._cache is not None and prop._cache[0] is ctx
+        del ctx

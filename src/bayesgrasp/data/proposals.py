@@ -632,7 +632,9 @@ class OccupancyPriorProposal(Proposal):
         )
 
         ctx = self._context(context)
-        if self._cache is not None and self._cache[0] == id(ctx):
+        # Keyed by the context object itself (held, so its id cannot be reused by a later
+        # context: an id()-keyed cache handed one scene's prior to another scene's context).
+        if self._cache is not None and self._cache[0] is ctx:
             return self._cache[1]
         points = ctx.observation.get("points")
         if points is None:
@@ -649,7 +651,7 @@ class OccupancyPriorProposal(Proposal):
         est = point_prior.estimate_log_normalizer(self.n_normalizer, generator=self.normalizer_seed)
         prior = OccupancyGraspPrior(point_prior.with_log_normalizer(min(est.log_z, 0.0)), self.dof,
                                     fingertip_offset=self.fingertip_offset)
-        self._cache = (id(ctx), prior)
+        self._cache = (ctx, prior)
         return prior
 
     def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
@@ -747,7 +749,9 @@ class RatioPosteriorProposal(Proposal):
         from bayesgrasp.nre.grasp_estimators import planes_to_tensor
 
         ctx = self._context(context)
-        if self._cache is not None and self._cache[0] == id(ctx):
+        # Keyed by the context object itself (held, so its id cannot be reused by a later
+        # context: an id()-keyed cache handed one scene's prior to another scene's context).
+        if self._cache is not None and self._cache[0] is ctx:
             return self._cache[1:]
         model = self.model
         if self._prior_prop is None:
@@ -761,7 +765,7 @@ class RatioPosteriorProposal(Proposal):
             x_emb = model.ratio.embed_x(planes_to_tensor(model.occupancy.encode(points[None])))[0]
             pool = prior.sample((self.n_candidates,), generator=self.normalizer_seed)
             log_z = float(torch.logsumexp(self._log_r_prior_form(pool, x_emb), 0) - math.log(self.n_candidates))
-        self._cache = (id(ctx), prior, x_emb, log_z)
+        self._cache = (ctx, prior, x_emb, log_z)
         return prior, x_emb, log_z
 
     def _log_r_prior_form(self, hp: torch.Tensor, x_emb: torch.Tensor) -> torch.Tensor:
