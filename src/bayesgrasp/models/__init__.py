@@ -28,9 +28,9 @@ import hashlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # type names only: this package imports no other subpackage at run time
-    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
-    from bayesgrasp.planning.posterior import GraspModel
+if TYPE_CHECKING:  # the bottom layer imports no other subpackage, not even for type names:
+    # the loaders return the registered classes (ConvOccupancyNetwork, GraspModel) as nn.Module.
+    from torch import nn
 
 __all__ = [
     "DEFAULT_GRASP_CHECKSUM",
@@ -59,7 +59,7 @@ DEFAULT_OCCUPANCY_CHECKSUM: str = "d0c6e54b87144181a143d830eaa801327226a11a5b8ae
 """Checksum of ``occupancy_default.json`` (its ``checksum`` field: class, config and weights' sha256)."""
 
 
-def load_default_occupancy() -> ConvOccupancyNetwork:
+def load_default_occupancy() -> nn.Module:
     """The shipped occupancy network, in eval mode, after checking its sha256.
 
     Returns:
@@ -164,7 +164,7 @@ def default_grasp_stem(dof: int) -> Path:
     return MODELS_DIR / f"grasp{dof}_default"
 
 
-def load_default_grasp_model(dof: int = 4) -> GraspModel:
+def load_default_grasp_model(dof: int = 4) -> nn.Module:
     """The shipped :class:`~bayesgrasp.planning.posterior.GraspModel` of ``dof``, checksum-verified, eval mode.
 
     Raises:
@@ -189,7 +189,7 @@ def load_default_grasp_model(dof: int = 4) -> GraspModel:
 
 
 def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = "--model",
-                     dof_option: str | None = None) -> GraspModel:
+                     dof_option: str | None = None) -> nn.Module:
     """The grasp model of ``dof``: the checkpoint ``stem`` (``STEM.pt`` + ``STEM.json``), or the shipped one.
 
     Args:
