@@ -77,6 +77,14 @@ def unique_tmp_path(path: str | Path) -> Path:
     return path.with_name(f"{path.name}.{os.getpid()}.{secrets.token_hex(4)}{TMP_SUFFIX}")
 
 
+def _publish(tmp: Path, path: Path) -> None:
+    """Make the fully written ``tmp`` durable and rename it to ``path`` (atomic), syncing the folder."""
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -127,13 +135,10 @@ def write_shard(path: str | Path, arrays: Mapping[str, Any], meta: Mapping[str, 
             f.attrs["checksums"] = json.dumps(checksums, sort_keys=True)
             f.attrs["meta"] = json.dumps(dict(meta or {}), sort_keys=True, default=_json_default)
             f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
     return shard_checksum(checksums)
 
 
@@ -334,13 +339,10 @@ class Manifest:
                 "shards": {k: asdict(v) for k, v in sorted(self.shards.items())}, "summary": self.summary}
         try:
             tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default))
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
+            _publish(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
-        _fsync_dir(folder)
         return path
 
     def totals(self) -> dict[str, int]:
