@@ -99,3 +99,30 @@ def test_sigkill_mid_run_then_resume_equals_an_uninterrupted_run(tmp_path, tiny_
 def test_sigkill_of_a_two_worker_pool_then_resume(tmp_path, tiny_generation_config) -> None:
     # The driver and both spawned workers die together (one process group).
     _kill_resume_compare(tmp_path, workers=2, tiny=tiny_generation_config)
+
+
+def test_set_overrides_parse_nested_json_and_refuse_garbage() -> None:
+    from bayesgrasp.cli.generate import parse_overrides
+
+    assert parse_overrides(["lift.fast=true", "lift.finger_force=[15, 25]", "scene.n_objects=3"]) == {
+        "lift": {"fast": True, "finger_force": [15, 25]}, "scene": {"n_objects": 3}}
+    for bad in ("lift.fast", "=1", "lift..fast=1", "lift.fast=tru"):
+        with pytest.raises(ValueError, match="--set"):
+            parse_overrides([bad])
+
+
+def test_set_and_posterior_of_reach_the_dataset_config(tmp_path, capsys) -> None:
+    from bayesgrasp.cli.generate import posterior_config
+    from importlib import resources
+
+    cfg = load_config("grasp4_vgn_packed", {"lift": {"fast": True}})
+    out = posterior_config(cfg, "default", 0.3, 256, 512)
+    comps = out["proposal"]["components"]
+    assert out["proposal"]["weights"] == [0.3, 0.7] and comps[0]["type"] == "occupancy_prior"
+    post = comps[1]
+    assert post["type"] == "posterior" and post["n_candidates"] == 256 and post["n_normalizer"] == 512
+    assert post["model"] == str((resources.files("bayesgrasp.models") / "grasp4_default"))
+    assert out["lift"]["fast"] is True
+    code = main(["generate", "--config", "grasp4_vgn_packed", "--out", str(tmp_path / "d"), "--scenes", "1",
+                 "--grasps-per-scene", "1", "--set", "lift.fst=true"])
+    assert code == 2 and "lift has unknown keys" in capsys.readouterr().err

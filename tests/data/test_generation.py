@@ -77,6 +77,15 @@ def test_bad_configs_are_refused_by_name(tmp_path) -> None:
         load_config(TINY, {"lift": {"closing": "torque"}})
     with pytest.raises(ValueError, match="lift.finger_force must be"):
         load_config(TINY, {"lift": {"finger_force": -1.0}})
+    with pytest.raises(ValueError, match="lift.finger_force must be"):
+        load_config(TINY, {"lift": {"finger_force": [25.0, 15.0]}})
+    with pytest.raises(ValueError, match="lift.finger_force must be"):
+        load_config(TINY, {"lift": {"finger_force": [15.0]}})
+    with pytest.raises(ValueError, match="lift has unknown keys"):
+        load_config(TINY, {"lift": {"fst": True}})
+    with pytest.raises(ValueError, match="lift.fast must be"):
+        load_config(TINY, {"lift": {"fast": "yes"}})
+    assert load_config(TINY, {"lift": {"finger_force": [15, 25]}})["lift"]["finger_force"] == [15, 25]
     with pytest.raises(ValueError, match="dof"):
         load_config(TINY, {"dof": 4})  # the mixture is 6-DoF
     with pytest.raises(ValueError, match="needs surface points"):
@@ -277,3 +286,28 @@ def test_point_cloud_table_estimate_removes_the_noisy_table_known_keeps_it() -> 
     assert max(low["estimate"]) < 0.5, low
     assert sum(v > 0.8 for v in low["known"]) >= 2, low
     assert all(e <= k + 1e-9 for e, k in zip(low["estimate"], low["known"])), low
+
+
+def test_finger_force_range_is_drawn_per_scene_and_recorded(monkeypatch) -> None:
+    """lift.finger_force = [low, high]: one force per scene, from the scene's seed, in the range, stored."""
+    import bayesgrasp.sim.lift as lift
+
+    seen = []
+    real = lift.lift_test
+
+    def spy(*args, **kwargs):
+        seen.append((kwargs["finger_force"], kwargs["config"]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lift, "lift_test", spy)
+    cfg = load_config(TINY, {"lift": {"finger_force": [15.0, 25.0], "fast": True}})
+    forces = []
+    for seed in (3, 4):
+        data = generate_scene_data(cfg, seed, 3)
+        forces.append(float(data.arrays["finger_force"]))
+    assert all(15.0 <= f <= 25.0 for f in forces) and forces[0] != forces[1]
+    assert [f for f, _ in seen] == [forces[0]] * 3 + [forces[1]] * 3
+    # lift.fast selects the fast lift test for every trial.
+    assert all(c is lift.FAST_LIFT for _, c in seen)
+    again = generate_scene_data(cfg, 3, 0)
+    assert float(again.arrays["finger_force"]) == forces[0]

@@ -372,3 +372,53 @@ def test_early_exits_never_reject_a_positive_on_packed_scenes() -> None:
         finally:
             world.close()
     assert decided > 0.2 * checked and positives > 0.1 * checked
+
+
+# ------------------------------------------------------------ the fast lift test
+def test_fast_lift_labels_a_held_box_success_in_fewer_steps(panda_box) -> None:
+    from bayesgrasp.sim.lift import FAST_LIFT
+
+    world, hand, box = panda_box
+    T = top_down(*CENTRE, PANDA_Z)
+    full = lift_test(world, hand, T)
+    fast = lift_test(world, hand, T, config=FAST_LIFT)
+    assert full.label and fast.label and fast.reason == "success" and fast.object_id == box
+    # Closing ends when the fingers stop, success at 4 cm clear: far fewer steps.
+    assert 0 < fast.n_steps < 0.7 * full.n_steps
+    assert fast.width == pytest.approx(full.width, abs=0.002)
+
+
+def test_fast_lift_success_needs_the_object_clear_of_the_table(tmp_path: Path) -> None:
+    # A box too heavy to lift is touched and squeezed but never rises 2 cm: never an early success.
+    from bayesgrasp.sim.lift import FAST_LIFT
+
+    with World() as world:
+        world.load_urdf(box_urdf(tmp_path, (0.05, 0.05, 0.05), mass=2.0), (*CENTRE, TABLE_HEIGHT + 0.026))
+        world.settle()
+        hand = Gripper(world, PandaHand())
+        T = top_down(*CENTRE, PANDA_Z)
+        full, fast = (lift_test(world, hand, T, finger_force=1.0, config=c) for c in (LiftConfig(), FAST_LIFT))
+        assert full.reason == fast.reason == "slipped"
+        # The early slip ends the retreat as soon as the fingers close through.
+        assert fast.n_steps < full.n_steps
+
+
+def test_fast_lift_still_aborts_on_contact_on_the_approach(panda_box) -> None:
+    from bayesgrasp.sim.lift import FAST_LIFT
+
+    world, hand, box = panda_box
+    # A finger lands on the box's top face: decided by the queries, identical in both tests.
+    T = top_down(CENTRE[0], CENTRE[1] + 0.04, PANDA_Z)
+    full, fast = (lift_test(world, hand, T, config=c) for c in (LiftConfig(), FAST_LIFT))
+    assert full.reason == fast.reason == "contact_on_approach"
+
+
+def test_fast_lift_parameters_are_checked() -> None:
+    with pytest.raises(ValueError, match="success_clearance"):
+        LiftConfig(success_clearance=0.5)
+    with pytest.raises(ValueError, match="close_settle_steps"):
+        LiftConfig(close_settle_steps=-1)
+    with pytest.raises(ValueError, match="success_hold_waypoints"):
+        LiftConfig(success_hold_waypoints=0)
+    with pytest.raises(ValueError, match="approach_stop"):
+        LiftConfig(approach_stop=0.06)

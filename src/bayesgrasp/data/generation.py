@@ -32,7 +32,8 @@ Per scene (``seed``):
 Shard arrays (S scenes, G grasps, V views; see :func:`generate_shard`):
 ``scene_seed (S,) int64``, ``scene_json (S,) str``, ``n_objects (S,)``,
 ``depth (S, V, H, W) float32``, ``T_world_camera (S, V, 4, 4) float64``,
-``K (S, 3, 3) float64``, optional ``points``/``normals (S, P, 3) float32``
+``K (S, 3, 3) float64``, ``finger_force (S,) float64`` (the closing force the
+lift tests used, N), optional ``points``/``normals (S, P, 3) float32``
 (from the noisy depth: the observation), ``proposal_points``/``proposal_normals
 (S, P, 3) float32`` (from the noise-free render: what the proposal drew from;
 :func:`context_from_arrays` rebuilds its context),
@@ -86,7 +87,7 @@ SHIPPED_CONFIGS = ("single_depth", "single_tsdf", "packed_depth", "occupancy", "
                    "grasp4_vgn_packed", "grasp6_vgn_packed", "grasp4_vgn_pile", "grasp6_vgn_pile")
 
 # Streams of derive_seed: fixed forever, or old datasets stop being reproducible.
-_STREAM_NOISE, _STREAM_CLOUD, _STREAM_OCC, _STREAM_GRASPS, _STREAM_VIEWS = 1, 2, 3, 4, 5
+_STREAM_NOISE, _STREAM_CLOUD, _STREAM_OCC, _STREAM_GRASPS, _STREAM_VIEWS, _STREAM_FORCE = 1, 2, 3, 4, 5, 6
 
 _DEFAULTS: dict[str, Any] = {
     "name": "custom",
@@ -191,11 +192,13 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
 
     if cfg["lift"].get("closing", "position") not in CLOSINGS:
         raise ValueError(f"config lift.closing must be one of {CLOSINGS}, got {cfg['lift'].get('closing')!r}")
-    force = cfg["lift"].get("finger_force", "scene")
-    if force != "scene" and not (isinstance(force, (int, float)) and not isinstance(force, bool)
-                                 and math.isfinite(force) and force > 0):
-        raise ValueError(f"config lift.finger_force must be 'scene' (the scene's latent) or a force > 0 (N), "
-                         f"got {force!r}")
+    unknown_lift = sorted(set(cfg["lift"]) - {"early_exit", "abort_on_contact", "closing", "finger_force", "fast"})
+    if unknown_lift:
+        raise ValueError(f"config lift has unknown keys {unknown_lift}; known: abort_on_contact, closing, "
+                         f"early_exit, fast, finger_force")
+    if not isinstance(cfg["lift"].get("fast", False), bool):
+        raise ValueError(f"config lift.fast must be true or false, got {cfg['lift'].get('fast')!r}")
+    _finger_force_spec(cfg["lift"].get("finger_force", "scene"))
     if cfg["renderer"] not in ("tiny", "egl", "auto"):
         raise ValueError(f"config renderer must be tiny, egl or auto, got {cfg['renderer']!r}")
     if cfg["depth_noise"] not in (None, "dex"):
@@ -260,6 +263,30 @@ def _views(cfg: Mapping[str, Any], seed: int) -> list[np.ndarray]:
     if views == "benchmark":
         return list(benchmark_views())
     return list(random_views(derive_seed(seed, _STREAM_VIEWS), int(views["random"])))
+
+
+def _is_force(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _finger_force_spec(force: Any) -> None:
+    if force == "scene" or _is_force(force):
+        return
+    if (isinstance(force, Sequence) and not isinstance(force, str) and len(force) == 2
+            and all(_is_force(v) for v in force) and force[0] <= force[1]):
+        return
+    raise ValueError(f"config lift.finger_force must be 'scene' (the scene's latent), a force > 0 (N) or "
+                     f"[low, high] (N, drawn uniformly per scene), got {force!r}")
+
+
+def _finger_force(force_cfg: Any, record: Any, seed: int) -> float:
+    """The closing force of scene ``seed``: its latent, a fixed force, or U(low, high) (stream 6)."""
+    if force_cfg == "scene":
+        return float(record.finger_torque)
+    if _is_force(force_cfg):
+        return float(force_cfg)
+    lo, hi = (float(v) for v in force_cfg)
+    return float(np.random.default_rng(derive_seed(seed, _STREAM_FORCE)).uniform(lo, hi))
 
 
 def _gripper_spec(name: str, closing: str = "position"):
@@ -405,7 +432,7 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
     from bayesgrasp.perception import fuse_views
     from bayesgrasp.sim import World, generate_scene, get_object_set, render
     from bayesgrasp.sim.gripper import Gripper, pose_to_matrix
-    from bayesgrasp.sim.lift import lift_test
+    from bayesgrasp.sim.lift import FAST_LIFT, LiftConfig, lift_test
     from bayesgrasp.sim.noise import dex
 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -492,14 +519,16 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         valid_rows = np.ones(n, bool)
         steps = np.zeros(n, np.int32)
         lift_cfg = cfg["lift"]
-        # "scene": the scene's finger-torque latent (the earlier configs); a number: that force (N).
-        force_cfg = lift_cfg.get("finger_force", "scene")
-        finger_force = record.finger_torque if force_cfg == "scene" else float(force_cfg)
+        # "scene": the scene's finger-torque latent (the earlier configs); a number: that force (N);
+        # [low, high]: drawn per scene (domain randomisation).
+        finger_force = _finger_force(lift_cfg.get("finger_force", "scene"), record, seed)
+        arrays["finger_force"] = np.float64(finger_force)
+        lift_config = FAST_LIFT if lift_cfg.get("fast", False) else LiftConfig()
         for i in range(n):
             T = pose_to_matrix(pos[i], quat[i] / np.linalg.norm(quat[i]))
             r = lift_test(world, gripper, T, finger_force=finger_force,
                           early_exit=bool(lift_cfg.get("early_exit", True)),
-                          abort_on_contact=bool(lift_cfg.get("abort_on_contact", True)))
+                          abort_on_contact=bool(lift_cfg.get("abort_on_contact", True)), config=lift_config)
             label[i], width[i], reason[i] = r.label, r.width, reasons.index(r.reason)
             valid_rows[i], steps[i] = r.valid, r.n_steps
         timings["lift"] = time.perf_counter() - t

@@ -544,6 +544,12 @@ class Gripper:
             tip_y[f] = float((T_grasp_world @ tip)[1])
         return 0.5 * (tip_y["b"] + tip_y["c"]) - tip_y["a"] - TF_FINGER_THICKNESS
 
+    def finger_speed(self) -> float:
+        """Largest absolute speed of the finger joints now (m/s prismatic, rad/s revolute)."""
+        states = pybullet.getJointStates(self.body, [self.joints[n] for n in self.spec.joint_names],
+                                         physicsClientId=self.client)
+        return max(abs(float(st[1])) for st in states)
+
     # --------------------------------------------------------------- queries
     def contacts(self, tolerance: float = 0.0) -> list[int]:
         """Ids of the bodies the hand touches now (contact distance <= ``tolerance``), sorted.

@@ -87,6 +87,24 @@ class LiftConfig:
             as between the fingers, m.
         max_linear_speed / max_angular_speed: bodies faster than this
             (m/s, rad/s) mark the physics as unstable.
+        close_settle_steps: 0 closes for the whole ``close_time``; k > 0
+            ends the closing once every finger joint has moved slower than
+            ``close_settle_speed`` (m/s or rad/s) for k consecutive steps,
+            after at least ``min_close_time`` (s).
+        success_clearance: None lifts the whole ``lift_distance``; a height
+            (m) declares success once the held object has risen this far
+            above where it started, touches nothing but the hand, and has
+            done so for ``success_hold_waypoints`` consecutive retreat
+            waypoints, with the opening above ``min_width``.
+        early_slip: end the retreat as ``slipped`` as soon as the opening
+            falls to ``min_width`` (position-driven fingers never reopen).
+        skip_free_approach: when the early-exit queries found the whole
+            approach free, teleport the hand to where the driven approach
+            stops (``approach_stop`` short of the grasp) and simulate only
+            the last waypoint, instead of the 25 waypoints from the pre-grasp.
+
+    :data:`FAST_LIFT` sets three of these; its label agreement with the full
+    test is measured in ``benchmarks/bench_lift_fast.py`` (docs/BENCHMARKS.md, section 3b).
     """
 
     pregrasp_distance: float = 0.05
@@ -104,6 +122,14 @@ class LiftConfig:
     closing_box_margin: float = 0.003
     max_linear_speed: float = 5.0
     max_angular_speed: float = 100.0
+    close_settle_steps: int = 0
+    close_settle_speed: float = 0.002
+    min_close_time: float = 0.1
+    success_clearance: float | None = None
+    success_hold_waypoints: int = 2
+    early_slip: bool = False
+    skip_free_approach: bool = False
+    approach_stop: float = 0.0014
 
     def __post_init__(self) -> None:
         for name in ("pregrasp_distance", "approach_step", "approach_speed", "close_time", "lift_distance",
@@ -116,6 +142,28 @@ class LiftConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        for name in ("close_settle_steps", "success_hold_waypoints"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "close_settle_steps" else 1):
+                raise ValueError(f"{name} must be an int >= {0 if name == 'close_settle_steps' else 1}, got {v!r}")
+        for name in ("close_settle_speed", "min_close_time", "approach_stop"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if self.success_clearance is not None and not (
+                math.isfinite(self.success_clearance) and 0 < self.success_clearance <= self.lift_distance):
+            raise ValueError(f"success_clearance must be None or in (0, lift_distance], got {self.success_clearance!r}")
+        if self.approach_stop >= self.pregrasp_distance:
+            raise ValueError(f"approach_stop must be below pregrasp_distance, got {self.approach_stop!r}")
+
+
+#: The fast lift test for data generation: closing ends when the fingers stop,
+#: success once the object is held 4 cm clear of where it lay (two waypoints in a
+#: row), a slip as soon as the fingers close through.  Chosen on train-set scenes
+#: (seeds 0-79: settling alone agreed on 300 of 300 labels, 2 cm clearance on 297,
+#: skipping a free approach on only 266, so it is off); the agreement with
+#: :class:`LiftConfig` () on test-set scenes is in docs/BENCHMARKS.md, section 3b.
+FAST_LIFT = LiftConfig(close_settle_steps=8, success_clearance=0.04, early_slip=True)
 
 
 @dataclass(frozen=True)
@@ -225,8 +273,9 @@ def lift_test(
         gripper.park()
         return done("collision_at_spawn", 0, spec.max_opening, hit[0], early=True)
 
+    approach_free = False
     if early_exit:
-        decided = _early_exit(gripper, T, others, gt, abort_on_contact, config, aabb_pre)
+        decided, approach_free = _early_exit(gripper, T, others, gt, abort_on_contact, config, aabb_pre)
         gripper.park()
         if decided is not None:
             reason, body = decided
@@ -258,7 +307,13 @@ def lift_test(
             # Approach.
             k = _waypoint_steps(config.approach_step, config.approach_speed, dt)
             n_wp = max(1, int(round(config.pregrasp_distance / config.approach_step)))
-            for i in range(1, n_wp + 1):
+            first = 1
+            if approach_free and config.skip_free_approach:
+                # The queries found the sweep free: start where the driven hand stops,
+                # and simulate the last waypoint only (contacts still watched).
+                gripper.reset(T @ translation((0.0, 0.0, -config.approach_stop)), gt)
+                first = n_wp
+            for i in range(first, n_wp + 1):
                 gripper.move_to(T_pre @ translation((0.0, 0.0, config.pregrasp_distance * i / n_wp)))
                 touched = run(k, watch_contacts=True)
                 if touched:
@@ -267,7 +322,18 @@ def lift_test(
                     break
             # Close.
             gripper.close(finger_force)
-            run(max(1, int(round(config.close_time / dt))))
+            n_close = max(1, int(round(config.close_time / dt)))
+            if config.close_settle_steps:
+                n_min = int(round(config.min_close_time / dt))
+                still, j = 0, 0
+                while j < n_close:
+                    run(1)
+                    j += 1
+                    still = still + 1 if gripper.finger_speed() < config.close_settle_speed else 0
+                    if j >= n_min and still >= config.close_settle_steps:
+                        break
+            else:
+                run(n_close)
             width = gripper.width()
             if width <= spec.min_width:
                 return done("closed_on_nothing", n_steps, width)
@@ -278,9 +344,24 @@ def lift_test(
             T_start = gripper.grasp_pose()
             k = _waypoint_steps(config.lift_step, config.lift_speed, dt)
             n_wp = max(1, int(round(config.lift_distance / config.lift_step)))
+            z0 = {b: pybullet.getAABB(b, physicsClientId=c)[0][2] for b in objects} \
+                if config.success_clearance is not None else {}
+            clear = 0
             for i in range(1, n_wp + 1):
                 gripper.move_to(translation(direction * config.lift_distance * i / n_wp) @ T_start)
                 run(k)
+                if config.early_slip or config.success_clearance is not None:
+                    width = gripper.width()
+                    if width <= spec.min_width:
+                        if config.early_slip:
+                            return done("slipped", n_steps, width)
+                        clear = 0
+                        continue
+                if config.success_clearance is not None:
+                    held = _held_clear(c, gripper.body, objects, z0, config.success_clearance, config.contact_tolerance)
+                    clear = clear + 1 if held is not None else 0
+                    if clear >= config.success_hold_waypoints:
+                        return done("success", n_steps, width, held)
             width = gripper.width()
             held = [b for b in gripper.contacts(config.contact_tolerance) if b in objects]
             if held and width > spec.min_width:
@@ -299,8 +380,8 @@ def lift_test(
 def _early_exit(
     gripper: Gripper, T: np.ndarray, others: list[int], grasp_type: str, abort_on_contact: bool,
     config: LiftConfig, aabb_pre: tuple[np.ndarray, np.ndarray],
-) -> tuple[str, int | None] | None:
-    """``(reason, body)`` when the outcome is certain without simulating, else None."""
+) -> tuple[tuple[str, int | None] | None, bool]:
+    """``((reason, body) or None when uncertain, whether the whole approach sweep is free)``."""
     # The approach ends just short of the grasp (the driven hand stops ~1.4 mm short).
     end = config.pregrasp_distance - config.grasp_query_offset
     gripper._place_open(T @ translation((0.0, 0.0, -config.grasp_query_offset)), grasp_type)
@@ -318,10 +399,26 @@ def _early_exit(
                 break
     if hit:
         # Contact on the approach is certain; it only decides the trial when it aborts.
-        return ("contact_on_approach", hit[0]) if abort_on_contact else None
+        return (("contact_on_approach", hit[0]) if abort_on_contact else None), False
     if not gripper._box_occupied(T, others, config.closing_box_margin, grasp_type):
-        return ("closed_on_nothing", None)
-    return None
+        return ("closed_on_nothing", None), True
+    return None, True
+
+
+def _held_clear(client: int, hand: int, objects: list[int], z0: dict[int, float], clearance: float,
+                tolerance: float) -> int | None:
+    """The object the hand holds clear of everything else, risen ``clearance`` above its start, or None."""
+    touched = {int(p[2]) for p in pybullet.getContactPoints(bodyA=hand, physicsClientId=client)
+               if p[8] <= tolerance} & set(objects)
+    if not touched:
+        return None
+    b = _most_contacts(client, hand, sorted(touched))
+    if pybullet.getAABB(b, physicsClientId=client)[0][2] - z0[b] < clearance:
+        return None
+    for p in pybullet.getContactPoints(bodyA=b, physicsClientId=client):
+        if int(p[2]) != hand and p[8] <= tolerance:
+            return None
+    return b
 
 
 def _fingerprint(client: int, bodies: list[int]) -> tuple:
