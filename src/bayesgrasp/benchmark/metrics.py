@@ -36,6 +36,7 @@ __all__ = [
     "append_csv",
     "markdown_table",
     "read_grasp_log",
+    "read_log",
     "read_round_log",
     "seed_metrics",
     "summarize",
@@ -171,6 +172,11 @@ def read_grasp_log(path: str | os.PathLike[str]) -> list[GraspRecord]:
 def read_round_log(path: str | os.PathLike[str]) -> list[RoundRecord]:
     """Rows of a per-round CSV log."""
     return _read(path, RoundRecord)
+
+
+def read_log(path: str | os.PathLike[str], cls: type) -> list:
+    """Rows of a CSV log of the dataclass ``cls`` (e.g. the arm mode's ``ArmAttemptRecord``)."""
+    return _read(path, cls)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,10 @@ the planner: runs are reproducible and resumable by round.
 Logs: ``grasps.csv`` (one :class:`~bayesgrasp.benchmark.metrics.GraspRecord`
 per attempt) and ``rounds.csv`` (one
 :class:`~bayesgrasp.benchmark.metrics.RoundRecord` per round), appended once
-a round is complete; ``summary.md`` holds the metrics table.
+a round is complete; ``summary.md`` holds the metrics table. With
+``RoundConfig(arm=...)`` every grasp is executed through an arm instead of the free
+hand (:mod:`bayesgrasp.benchmark.arm_execution`) and ``arm.csv`` holds one
+``ArmAttemptRecord`` per attempt (failures split into unreachable / no path / grasp failed).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from bayesgrasp.benchmark.metrics import (
     append_csv,
     markdown_table,
     read_grasp_log,
+    read_log,
     read_round_log,
     summarize,
     write_csv,
@@ -67,6 +71,7 @@ __all__ = [
 #: SeedSequence domain of the evaluation scene list (distinct from training seeds).
 EVAL_DOMAIN = 0x7E57_5CE7
 _STREAM_NOISE = 1
+_STREAM_ARM = 3
 
 
 def _derive(*keys: int) -> int:
@@ -98,6 +103,11 @@ class RoundConfig:
         max_consecutive_failures: a round ends after this many failures in a row.
         max_attempts: safety cap on attempts per round.
         min_points: fewer observed points above the table = empty observation.
+        arm: None (the default: the free-floating hand executes, as the protocol) or a shipped
+            arm (``"panda"``, ``"ur5"``) that executes each grasp through IK, a collision-free
+            path and position control (:mod:`bayesgrasp.benchmark.arm_execution`; rounds
+            then also log ``arm.csv``).
+        max_replans: arm mode: failed motions allowed per attempt after the first.
     """
 
     scene: str = "packed"
@@ -109,6 +119,8 @@ class RoundConfig:
     max_consecutive_failures: int = 2
     max_attempts: int = 20
     min_points: int = 10
+    arm: str | None = None
+    max_replans: int = 3
 
     def __post_init__(self) -> None:
         if self.scene not in ("packed", "pile"):
@@ -127,11 +139,16 @@ class RoundConfig:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
         if not (np.isfinite(self.image_scale) and 0 < self.image_scale <= 1.0):
             raise ValueError(f"image_scale must be in (0, 1], got {self.image_scale!r}")
+        if self.arm is not None and self.arm not in ("panda", "ur5"):
+            raise ValueError(f"arm must be None, 'panda' or 'ur5', got {self.arm!r}")
+        if isinstance(self.max_replans, bool) or not isinstance(self.max_replans, int) or self.max_replans < 0:
+            raise ValueError(f"max_replans must be an int >= 0, got {self.max_replans!r}")
 
     @property
     def name(self) -> str:
-        """Short label, e.g. ``packed-side-none``."""
-        return f"{self.scene}-{self.views}-{self.noise}"
+        """Short label, e.g. ``packed-side-none`` (``packed-side-none-arm-panda`` in arm mode)."""
+        base = f"{self.scene}-{self.views}-{self.noise}"
+        return base if self.arm is None else f"{base}-arm-{self.arm}"
 
 
 def observe(world: World, config: RoundConfig, rng: NumpySeedLike) -> Observation:
@@ -161,6 +178,7 @@ def run_round(
     *,
     name: str | None = None,
     object_set: object | None = None,
+    arm_records: list | None = None,
 ) -> tuple[RoundRecord, list[GraspRecord]]:
     """Play one round; return its round record and its grasp records.
 
@@ -170,6 +188,8 @@ def run_round(
         seed, round_id: pick the scene :func:`scene_seed` ``(seed, round_id)``.
         name: planner name in the logs (default :func:`planner_name`).
         object_set: an already loaded ``ObjectSet`` (default: ``config.object_set``).
+        arm_records: arm mode: the round's :class:`~bayesgrasp.benchmark.arm_execution.ArmAttemptRecord`
+            rows are appended here.
 
     The planner's observation carries ``truth = {"world", "gripper", "record"}``
     for scripted oracle planners only.
@@ -191,7 +211,13 @@ def run_round(
             return RoundRecord(name, seed, round_id, config.name, sseed, 0, 0, 0, "nothing_placed"), []
         index = {body: i for i, body in enumerate(world.bodies)}  # record order
         n_placed = len(index)
-        gripper = Gripper(world, PandaHand())
+        if config.arm is None:
+            gripper = Gripper(world, PandaHand())
+        else:
+            from bayesgrasp.benchmark.arm_execution import attempt_with_arm, load_arm
+
+            motion_planner = load_arm(world, config.arm)
+            gripper = motion_planner.arm.hand
         failures = 0
         end = ""
         while not end:
@@ -213,20 +239,30 @@ def run_round(
                 break
             g = out.best
             n_left = len(world.bodies)
-            result = lift_test(world, gripper, g.T_world_grasp, abort_on_contact=False, restore=False)
-            success = bool(result.label) and result.object_id in world.bodies
-            if success:
-                world.remove_body(result.object_id)
-            gripper.park()
-            world.settle()
+            if config.arm is None:
+                result = lift_test(world, gripper, g.T_world_grasp, abort_on_contact=False, restore=False)
+                success = bool(result.label) and result.object_id in world.bodies
+                if success:
+                    world.remove_body(result.object_id)
+                gripper.park()
+                world.settle()
+                reason = result.reason if success or result.reason != "success" else "object_not_held"
+                held = result.object_id
+            else:
+                done_arm = attempt_with_arm(motion_planner, out, seed=_derive(sseed, _STREAM_ARM, attempt), name=name,
+                                            bench_seed=seed, round_id=round_id, attempt=attempt,
+                                            max_replans=config.max_replans)
+                if arm_records is not None:
+                    arm_records.append(done_arm.record)
+                g, success, reason, held = done_arm.grasp, bool(done_arm.label), done_arm.reason, done_arm.object_id
             grasps.append(
                 GraspRecord(
                     planner=name, seed=seed, round_id=round_id, attempt=attempt, n_objects_left=n_left,
                     x=float(g.position[0]), y=float(g.position[1]), z=float(g.position[2]),
                     qx=float(g.quat_xyzw[0]), qy=float(g.quat_xyzw[1]), qz=float(g.quat_xyzw[2]),
                     qw=float(g.quat_xyzw[3]), width=g.width, score=g.score, label=int(success),
-                    reason=result.reason if success or result.reason != "success" else "object_not_held",
-                    object_id=index.get(result.object_id, -1) if success else -1,
+                    reason=reason,
+                    object_id=index.get(held, -1) if success else -1,
                     planning_time_s=out.planning_time_s,
                 )
             )
@@ -239,9 +275,9 @@ def run_round(
 
 
 def _parse_done(out_dir: Path, resume: bool, setting: str) -> set[tuple[str, int, int]]:
-    gpath, rpath = out_dir / "grasps.csv", out_dir / "rounds.csv"
+    gpath, rpath, apath = out_dir / "grasps.csv", out_dir / "rounds.csv", out_dir / "arm.csv"
     if not resume:
-        for p in (gpath, rpath):
+        for p in (gpath, rpath, apath):
             if p.exists():
                 p.unlink()
         return set()
@@ -261,6 +297,16 @@ def _parse_done(out_dir: Path, resume: bool, setting: str) -> set[tuple[str, int
                 write_csv(gpath, keep)
             else:
                 gpath.unlink()
+    if apath.exists():
+        from bayesgrasp.benchmark.arm_execution import ArmAttemptRecord
+
+        rows = read_log(apath, ArmAttemptRecord)
+        keep = [a for a in rows if (a.planner, a.seed, a.round_id) in done]
+        if len(keep) != len(rows):
+            if keep:
+                write_csv(apath, keep)
+            else:
+                apath.unlink()
     return done
 
 
@@ -311,7 +357,13 @@ def run_benchmark(
             planner = make_planner(_derive(scene_seed(seed, round_id), 2))
             label = planner_name(planner) if name is None else name
             if (label, seed, round_id) not in done:
-                rnd, grasps = run_round(planner, config, seed, round_id, name=label, object_set=objects)
+                arm_rows: list = []
+                rnd, grasps = run_round(planner, config, seed, round_id, name=label, object_set=objects,
+                                        arm_records=arm_rows)
+                if arm_rows:
+                    from bayesgrasp.benchmark.arm_execution import ArmAttemptRecord
+
+                    append_csv(out / "arm.csv", arm_rows, ArmAttemptRecord)
                 if grasps:
                     append_csv(out / "grasps.csv", grasps, GraspRecord)
                 append_csv(out / "rounds.csv", [rnd], RoundRecord)

@@ -128,6 +128,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="render at this fraction of 640x480 (default 1.0, the protocol)")
     p.add_argument("--model", default=None, metavar="STEM",
                    help="map4 / map6: grasp model checkpoint stem (STEM.pt + STEM.json; default the shipped model)")
+    p.add_argument("--arm", choices=("panda", "ur5"), default=None,
+                   help="execute every grasp through this arm (IK, an OMPL path, position control) instead of the "
+                        "free-floating hand; failures are split into unreachable / no path / grasp failed in OUT/arm.csv")
+    p.add_argument("--max-replans", type=int, default=3,
+                   help="--arm: failed motions allowed per attempt before giving up (default 3)")
     p.add_argument("--fresh", action="store_true", help="discard existing logs in --out instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -157,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     if args.rounds < 1:
         raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
-                         views=args.views, noise=args.noise, image_scale=args.image_scale)
+                         views=args.views, noise=args.noise, image_scale=args.image_scale,
+                         **({} if args.arm is None else {"arm": args.arm, "max_replans": args.max_replans}))
     factory = make_planner_factory(args.planner, args.model)
     bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
                desc=f"{args.planner} {config.name}", dynamic_ncols=True)
@@ -171,6 +177,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"{config.name}, {config.n_objects} objects, seeds {args.seeds}, {args.rounds} rounds per seed "
           f"-> {args.out}")
     print(markdown_table(summaries.values()), end="")
+    if args.arm is not None:
+        from bayesgrasp.benchmark.arm_execution import ArmAttemptRecord, arm_summary_table
+        from bayesgrasp.benchmark.metrics import read_log
+
+        path = args.out / "arm.csv"
+        rows = read_log(path, ArmAttemptRecord) if path.exists() else []
+        print(arm_summary_table(rows), end="")
     return 0
 
 

@@ -33,7 +33,7 @@ import math
 import os
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -308,6 +308,10 @@ class Arm:
         )
         pybullet.changeConstraint(self.mount, maxForce=1e5, physicsClientId=c)
         self._release_hand()
+        # The hand and the arm are one rigid tool at the mount: no contacts between them.
+        for a in self.links:
+            for h in [-1, *self.hand.links]:
+                pybullet.setCollisionFilterPair(self.body, self.hand.body, a, h, 0, physicsClientId=c)
         self.self_pairs = self._self_collision_pairs()
         self.hold(np.asarray(spec.home))
 
@@ -396,12 +400,13 @@ class Arm:
         return False
 
     # ------------------------------------------------------------ execution
-    def follow(self, path: np.ndarray, *, speed: float | None = None, stop_on_contact: bool = False,
-               step_hook=None) -> tuple[int, bool]:
-        """Follow the joint path ``path`` (N, n) by position control at ``speed`` (rad/s, None = the spec's).
+    def follow(self, path: np.ndarray, *, speed: float | None = None, segment_time: float | None = None,
+               stop_on_contact: bool = False, step_hook: Callable[[], None] | None = None) -> tuple[int, bool]:
+        """Follow the joint path ``path`` (N, n) by position control.
 
-        Targets move along the path at the speed of its fastest joint; after the last waypoint
-        the arm gets 0.25 s to settle.  With ``stop_on_contact`` the motion stops (holding where
+        The target moves along each segment with its fastest joint at ``speed`` (rad/s, None =
+        the spec's ``max_joint_speed``), or in ``segment_time`` seconds per segment when given
+        (never faster than ``speed``); after the last waypoint the arm gets 0.25 s to settle.  With ``stop_on_contact`` the motion stops (holding where
         it is) as soon as the hand touches anything.  ``step_hook()`` is called after every step.
 
         Returns:
@@ -425,6 +430,8 @@ class Arm:
 
         for a, b in zip(P[:-1], P[1:]):
             k = max(1, int(math.ceil(float(np.abs(b - a).max()) / (v * dt))))
+            if segment_time is not None:
+                k = max(k, int(round(segment_time / dt)))
             for i in range(1, k + 1):
                 self.hold(a + (b - a) * i / k)
                 if tick():
