@@ -111,7 +111,8 @@ def attempt_with_arm(
     if motion is None:
         failures = [f for _, f in log.tried if f is not None]
         outcome = "no_path" if any(f.reason == "no_path" for f in failures) else "unreachable"
-        detail = failures[-1].detail if failures else f"no IK solution for any of {len(poses)} grasps"
+        detail = "; ".join(f"rank {i}: {f.reason} ({f.detail})" for i, f in log.tried if f is not None) \
+            or f"no IK solution for any of {len(poses)} grasps"
         rec = ArmAttemptRecord(name, bench_seed, round_id, attempt, outcome, detail, -1, len(poses),
                                len(log.skipped_unreachable), log.n_replans, log.planning_time_s, path_time,
                                0.0, 0.0)

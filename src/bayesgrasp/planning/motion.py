@@ -10,9 +10,10 @@ For a grasp ``T_world_grasp`` (4, 4) and an :class:`~bayesgrasp.sim.arm.Arm` in 
    straight retreat (``retreat_distance`` up, or back along -approach for approaches within
    ``vertical_threshold`` of vertical, as the lift test), as Cartesian waypoints every
    ``cartesian_step`` solved from the grasp configuration so the joint path is continuous.
-   Any pose out of reach, a joint jump above ``max_joint_jump`` between waypoints, the hand in
-   collision at the pre-grasp or an arm link (the hand excluded: it touches what it grasps)
-   in collision on the approach or retreat -> ``"unreachable"``.
+   Any pose out of reach, a joint jump above ``max_joint_jump`` between waypoints, the arm or
+   the hand in collision at the pre-grasp (the hand's case is the free-hand lift test's
+   ``collision_at_spawn``) or an arm link (the hand excluded: it touches what it grasps) in
+   collision on the approach or retreat -> ``"unreachable"``.
 2. **Path** home -> pre-grasp with OMPL's RRT-Connect in joint space (bounds = joint limits),
    every state and every motion (at ``check_resolution`` rad) checked against the simulated
    scene (arm + open hand vs every object and the table, within ``collision_margin``, and the
@@ -274,8 +275,11 @@ class MotionPlanner:
                     reasons.append("no continuous retreat")
                     continue
                 approach = back[::-1].copy()
+                if arm.in_collision(approach[0], margin=0.0, hand=False):
+                    reasons.append("arm in collision at the pre-grasp")
+                    continue
                 if arm.in_collision(approach[0], margin=0.0, hand=True):
-                    reasons.append("hand in collision at the pre-grasp")
+                    reasons.append("hand in collision at the pre-grasp (the free hand's collision_at_spawn)")
                     continue
                 if not (self._segment_free(approach, hand=False, margin=0.0)
                         and self._segment_free(up, hand=False, margin=0.0)):
@@ -285,7 +289,7 @@ class MotionPlanner:
                 break
             t_ik = time.perf_counter() - t0
             if found is None:
-                return MotionFailure("unreachable", "; ".join(reasons), time.perf_counter() - t0)
+                return MotionFailure("unreachable", "; ".join(dict.fromkeys(reasons)), time.perf_counter() - t0)
             cand, approach, up = found
             t1 = time.perf_counter()
             transit = self._path(start, approach[0], seed)

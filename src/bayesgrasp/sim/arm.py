@@ -51,6 +51,10 @@ from bayesgrasp.sim.world import TABLE_HEIGHT, World
 __all__ = ["Arm", "ArmSpec", "PandaArm", "UR5Arm", "parse_chain", "ARMS", "get_arm"]
 
 
+#: PyBullet link indices allowed to touch the table: the base and the first link (turning on it).
+_ON_TABLE = (-1, 0)
+
+
 def _cache_dir() -> Path:
     env = os.environ.get("BAYESGRASP_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "bayesgrasp"
@@ -375,22 +379,26 @@ class Arm:
         return pairs
 
     def obstacles(self) -> list[int]:
-        """Bodies the arm and hand must not touch while moving: every object and the table."""
-        return [*self.world.bodies, self.world.table_id]
+        """Bodies the arm and hand must not touch while moving: every body but the arm and its hand
+        (objects, the table, fixtures)."""
+        c = self.client
+        ids = [pybullet.getBodyUniqueId(i, physicsClientId=c) for i in range(pybullet.getNumBodies(physicsClientId=c))]
+        return [b for b in ids if b not in (self.body, self.hand.body)]
 
     def in_collision(self, q: np.ndarray, *, margin: float = 0.0, hand: bool = True,
                      obstacles: Sequence[int] | None = None) -> bool:
         """Whether the arm at ``q`` (n,) (and the open hand, if ``hand``) is within ``margin`` (m) of an obstacle.
 
-        Teleports the arm (see :meth:`set_joints`).  The base link is allowed to touch the table;
-        the arm's own links are checked against each other (:attr:`self_pairs`).
+        Teleports the arm (see :meth:`set_joints`).  The base link and the first link (it turns
+        about the vertical axis on the base) may touch the table; the arm's own links are
+        checked against each other (:attr:`self_pairs`).
         """
         self.set_joints(q)
         c, table = self.client, self.world.table_id
         obst = self.obstacles() if obstacles is None else list(obstacles)
         for o in obst:
             pts = pybullet.getClosestPoints(self.body, o, margin, physicsClientId=c)
-            if any(not (o == table and p[3] == -1) for p in pts):
+            if any(not (o == table and p[3] in _ON_TABLE) for p in pts):
                 return True
             if hand and pybullet.getClosestPoints(self.hand.body, o, margin, physicsClientId=c):
                 return True

@@ -28,16 +28,16 @@
   </link>
   <joint name="shoulder_lift_joint" type="revolute">
     <parent link="shoulder_pan_link"/><child link="shoulder_lift_link"/>
-    <origin xyz="0 0 0.089159" rpy="1.5708 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="0 0 0.089159" rpy="1.5707963267949 0 0"/><axis xyz="0 0 1"/>
     <limit lower="-6.283185" upper="6.283185" effort="150" velocity="3.141593"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <link name="shoulder_lift_link">
-    <inertial><origin xyz="-0.2125 0 0" rpy="0 1.570796 0"/><mass value="8.393"/><inertia ixx="0.13245" iyy="0.13245" izz="0.012237" ixy="0" ixz="0" iyz="0"/></inertial>
+    <inertial><origin xyz="-0.2125 0 0" rpy="0 1.5707963267949 0"/><mass value="8.393"/><inertia ixx="0.13245" iyy="0.13245" izz="0.012237" ixy="0" ixz="0" iyz="0"/></inertial>
     <visual><origin xyz="0 0 0"/><geometry><cylinder radius="0.06" length="0.12"/></geometry><material name="grey"/></visual>
     <collision><origin xyz="0 0 0"/><geometry><cylinder radius="0.06" length="0.12"/></geometry></collision>
-    <visual><origin xyz="-0.2125 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.054" length="0.425"/></geometry><material name="grey"/></visual>
-    <collision><origin xyz="-0.2125 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.054" length="0.425"/></geometry></collision>
+    <visual><origin xyz="-0.2125 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.054" length="0.425"/></geometry><material name="grey"/></visual>
+    <collision><origin xyz="-0.2125 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.054" length="0.425"/></geometry></collision>
   </link>
   <joint name="elbow_joint" type="revolute">
     <parent link="shoulder_lift_link"/><child link="elbow_link"/>
@@ -46,11 +46,11 @@
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <link name="elbow_link">
-    <inertial><origin xyz="-0.196125 0 0" rpy="0 1.570796 0"/><mass value="2.275"/><inertia ixx="0.030321" iyy="0.030321" izz="0.0023034" ixy="0" ixz="0" iyz="0"/></inertial>
+    <inertial><origin xyz="-0.196125 0 0" rpy="0 1.5707963267949 0"/><mass value="2.275"/><inertia ixx="0.030321" iyy="0.030321" izz="0.0023034" ixy="0" ixz="0" iyz="0"/></inertial>
     <visual><origin xyz="0 0 0"/><geometry><cylinder radius="0.05" length="0.1"/></geometry><material name="blue"/></visual>
     <collision><origin xyz="0 0 0"/><geometry><cylinder radius="0.05" length="0.1"/></geometry></collision>
-    <visual><origin xyz="-0.196125 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.045" length="0.39225"/></geometry><material name="blue"/></visual>
-    <collision><origin xyz="-0.196125 0 0" rpy="0 1.570796 0"/><geometry><cylinder radius="0.045" length="0.39225"/></geometry></collision>
+    <visual><origin xyz="-0.196125 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.045" length="0.39225"/></geometry><material name="blue"/></visual>
+    <collision><origin xyz="-0.196125 0 0" rpy="0 1.5707963267949 0"/><geometry><cylinder radius="0.045" length="0.39225"/></geometry></collision>
   </link>
   <joint name="wrist_1_joint" type="revolute">
     <parent link="elbow_link"/><child link="wrist_1_link"/>
@@ -67,7 +67,7 @@
   </link>
   <joint name="wrist_2_joint" type="revolute">
     <parent link="wrist_1_link"/><child link="wrist_2_link"/>
-    <origin xyz="0 0 0.10915" rpy="1.5708 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="0 0 0.10915" rpy="1.5707963267949 0 0"/><axis xyz="0 0 1"/>
     <limit lower="-6.283185" upper="6.283185" effort="28" velocity="3.141593"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
@@ -80,7 +80,7 @@
   </link>
   <joint name="wrist_3_joint" type="revolute">
     <parent link="wrist_2_link"/><child link="wrist_3_link"/>
-    <origin xyz="0 0 0.09465" rpy="-1.5708 0 0"/><axis xyz="0 0 1"/>
+    <origin xyz="0 0 0.09465" rpy="-1.5707963267949 0 0"/><axis xyz="0 0 1"/>
     <limit lower="-6.283185" upper="6.283185" effort="28" velocity="3.141593"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
