@@ -131,3 +131,48 @@ def test_bad_inputs_are_named(scene):
         MotionConfig(planning_time=0.0)
     with pytest.raises(TypeError, match="Arm"):
         MotionPlanner("ur5")
+
+
+def _tiny_model_and_observation():
+    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+    from bayesgrasp.perception.depth import Box, Plane, look_at, raycast_depth
+    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+    from bayesgrasp.planning import GraspModel, Observation
+
+    K = np.array([[270.0, 0.0, 160.0], [0.0, 270.0, 120.0], [0.0, 0.0, 1.0]])
+    T = look_at((0.15, -0.3, 0.45), (0.15, 0.15, 0.05))
+    depth, _ = raycast_depth([Plane(), Box((0.15, 0.15, 0.08), (0.05, 0.04, 0.06))], K, T, 320, 240)
+    occ = ConvOccupancyNetwork(feature_dim=8, resolution=16, hidden=8, unet_channels=(8, 8), decoder_hidden=8,
+                               init_seed=0)
+    model = GraspModel(occ, grasp_ratio_ensemble(4, 2, seed=0, feature_dim=8, resolution=16, reduced_dim=4,
+                                                 hidden=(16,)), 4, n_points=512)
+    return model, Observation.from_depth(depth, K, T)
+
+
+@pytest.mark.parametrize("base_x", [-0.35, -3.0])
+def test_plan_with_an_arm_returns_only_reachable_grasps(base_x):
+    from bayesgrasp.planning import plan
+    from bayesgrasp.sim.arm import base_pose
+
+    model, obs = _tiny_model_and_observation()
+    options = dict(n_prior=200, k=8, steps=5, n_success_samples=100, n_alternatives=8)
+    free = plan(obs, model, generator=0, **options)
+    assert free.motion is None and free.reachability is None
+    with World() as world:
+        world.add_box((0.05, 0.04, 0.03), (0.15, 0.15, 0.08), role="object")
+        arm = Arm(world, UR5Arm(T_world_base=base_pose(base_x, yaw=np.pi)), PandaHand())
+        planner = MotionPlanner(arm)
+        result = plan(obs, model, generator=0, arm=planner, **options)
+        # The same posterior and optimisation: the arm only filters the free hand's ranking.
+        ranked = [g.T_world_grasp.tobytes() for g in free.grasps]
+        assert all(g.T_world_grasp.tobytes() in ranked for g in result.grasps)
+        if base_x < -1.0:  # nothing within reach
+            assert result.grasps == [] and result.motion is None
+            assert result.reachability.ik_reachable == [False] * len(free.grasps)
+        else:
+            assert result.grasps and isinstance(result.motion, GraspMotion)
+            ok, _ = planner.reachable([g.T_world_grasp for g in result.grasps], seed=0)
+            assert ok.all()
+            T0, Tm = result.grasps[0].T_world_grasp, result.motion.T_world_grasp
+            assert np.allclose(Tm, T0) or np.allclose(Tm[:3, 2], T0[:3, 2])  # itself or turned by pi about z
+        assert result.timing["motion"] > 0

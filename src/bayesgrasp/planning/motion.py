@@ -141,11 +141,13 @@ class MotionFailure:
 
 @dataclass
 class ReachabilityLog:
-    """What :func:`first_reachable` did: per tried grasp index, its failure (None: the one chosen)."""
+    """What :func:`first_reachable` did: grasps skipped for IK, per tried grasp index its failure
+    (None: the one chosen), the time, and which grasps have an IK solution at all (every one checked)."""
 
     skipped_unreachable: list[int] = field(default_factory=list)
     tried: list[tuple[int, MotionFailure | None]] = field(default_factory=list)
     planning_time_s: float = 0.0
+    ik_reachable: list[bool] = field(default_factory=list)
 
     @property
     def n_replans(self) -> int:
@@ -381,6 +383,7 @@ def first_reachable(
     t0 = time.perf_counter()
     log = ReachabilityLog()
     ok, _ = planner.reachable(T_world_grasps, seed=int(rng.integers(2**31)))
+    log.ik_reachable = [bool(v) for v in ok]
     for i, T in enumerate(T_world_grasps):
         if not ok[i]:
             log.skipped_unreachable.append(i)

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -158,6 +158,9 @@ class GraspPlan:
         timing: seconds per stage ("posterior", "success_rate", "init",
             "optimise", "hmc", "total").
         dof: 4 or 6.
+        motion: with ``plan(..., arm=)``: the :class:`~bayesgrasp.planning.motion.GraspMotion`
+            executing ``grasps[0]`` (None when no grasp is reachable); else None.
+        reachability: with ``arm=``: the :class:`~bayesgrasp.planning.motion.ReachabilityLog`; else None.
     """
 
     grasps: list[PlannedGrasp]
@@ -169,6 +172,8 @@ class GraspPlan:
     timing: dict[str, float]
     dof: int
     posterior: GraspPosterior | None = field(default=None, repr=False)
+    motion: Any = field(default=None, repr=False)
+    reachability: Any = field(default=None, repr=False)
 
     @property
     def best(self) -> PlannedGrasp:
@@ -365,6 +370,8 @@ def plan(
     *,
     generator: SeedLike,
     prior_sampler: str = "rejection",
+    arm: Any = None,
+    max_replans: int = 3,
     **options: Any,
 ) -> GraspPlan:
     """Plan grasps for one observation with a trained :class:`GraspModel`.
@@ -376,11 +383,21 @@ def plan(
         generator: int seed or torch.Generator; the only randomness (the
             point-cloud resampling seed is drawn from it too).
         prior_sampler: "rejection" (exact) or "hmc" for the prior draws.
+        arm: None (default: grasps for a free hand, as always) or a
+            :class:`~bayesgrasp.planning.motion.MotionPlanner` (an arm in a world holding the
+            scene): then only grasps the arm can reach are returned, the first with its
+            collision-free motion in :attr:`GraspPlan.motion`: ranked grasps without an IK
+            solution are dropped, the others tried in order, moving on when a motion fails, at
+            most ``max_replans`` times after the first (:func:`~bayesgrasp.planning.motion.first_reachable`);
+            the grasps before the one chosen are dropped, those after it kept if IK reaches them.
+            No reachable grasp: ``grasps == []`` and ``motion is None``.
+        max_replans: with ``arm``: failed motions allowed after the first (default 3, the thesis').
         **options: see :func:`plan_posterior` (n_prior, k, steps, method,
             n_alternatives, n_posterior_samples, ...).
 
     Returns:
-        :class:`GraspPlan` with ranked grasps (world frame) and timings.
+        :class:`GraspPlan` with ranked grasps (world frame) and timings (with ``arm``, also
+        ``timing["motion"]``, included in ``timing["total"]``).
 
     Raises:
         EmptyObservationError: nothing to grasp (``err.reason``: ``"nothing_to_grasp"``,
@@ -391,8 +408,32 @@ def plan(
         observation = check_point_cloud(observation)
     elif not isinstance(observation, Observation):
         raise TypeError(f"observation must be an Observation or an (N, 3) point cloud, got {type(observation).__name__}")
+    if arm is not None:
+        from bayesgrasp.planning.motion import MotionPlanner
+
+        if not isinstance(arm, MotionPlanner):
+            raise TypeError(f"arm must be a bayesgrasp.planning.motion.MotionPlanner, got {type(arm).__name__}")
+        if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
+            raise ValueError(f"max_replans must be an int >= 0, got {max_replans!r}")
     g = torch_generator(generator)
     t = time.perf_counter()
     cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))
     posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler)
-    return plan_posterior(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)
+    result = plan_posterior(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)
+    if arm is None:
+        return result
+    return _restrict_to_arm(result, arm, int(torch.randint(0, 2**62, (1,), generator=g)), max_replans)
+
+
+def _restrict_to_arm(result: GraspPlan, arm: Any, seed: int, max_replans: int) -> GraspPlan:
+    """``result`` with only the grasps ``arm`` reaches, the first one's motion attached."""
+    from bayesgrasp.planning.motion import first_reachable
+
+    index, motion, log = first_reachable(arm, [gr.T_world_grasp for gr in result.grasps], seed=seed,
+                                         max_replans=max_replans)
+    kept = [] if index is None else [result.grasps[index]] + [
+        gr for j, gr in enumerate(result.grasps) if j > index and log.ik_reachable[j]]
+    timing = dict(result.timing)
+    timing["motion"] = log.planning_time_s
+    timing["total"] = timing["total"] + log.planning_time_s
+    return replace(result, grasps=kept, timing=timing, motion=motion, reachability=log)

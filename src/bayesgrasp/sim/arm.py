@@ -48,7 +48,7 @@ from bayesgrasp.geometry.transforms import check_transform, invert_transform
 from bayesgrasp.sim.gripper import Gripper, GripperSpec, matrix_to_pose, pose_to_matrix
 from bayesgrasp.sim.world import TABLE_HEIGHT, World
 
-__all__ = ["Arm", "ArmSpec", "PandaArm", "UR5Arm", "parse_chain", "ARMS", "get_arm"]
+__all__ = ["ARMS", "Arm", "ArmSpec", "PandaArm", "UR5Arm", "base_pose", "get_arm", "parse_chain"]
 
 
 #: PyBullet link indices allowed to touch the table: the base and the first link (turning on it).
@@ -178,7 +178,8 @@ class ArmSpec:
         return self.chain().with_tip(self.T_flange_mount @ hand.T_flange_tcp)
 
 
-def _base_pose(x: float, y: float = 0.15, yaw: float = 0.0) -> np.ndarray:
+def base_pose(x: float, y: float = 0.15, yaw: float = 0.0) -> np.ndarray:
+    """(4, 4) an arm base standing on the table at (x, y) (metres), turned by ``yaw`` (rad) about z."""
     T = _rz(yaw)
     T[:3, 3] = (x, y, TABLE_HEIGHT)
     return T
@@ -197,7 +198,7 @@ class PandaArm(ArmSpec):
             urdf=Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf",
             joint_names=tuple(f"panda_joint{i}" for i in range(1, 8)),
             flange_link="panda_link8",
-            T_world_base=_base_pose(-0.30) if T_world_base is None else T_world_base,
+            T_world_base=base_pose(-0.30) if T_world_base is None else T_world_base,
             home=(0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
             T_flange_mount=_rz(-math.pi / 4),
         )
@@ -248,7 +249,7 @@ class UR5Arm(ArmSpec):
             joint_names=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                          "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"),
             flange_link="flange",
-            T_world_base=_base_pose(-0.35, yaw=math.pi) if T_world_base is None else T_world_base,
+            T_world_base=base_pose(-0.35, yaw=math.pi) if T_world_base is None else T_world_base,
             home=(-0.372, -1.984, 1.547, -1.134, -1.571, -1.943),
             T_flange_mount=np.eye(4),
         )
