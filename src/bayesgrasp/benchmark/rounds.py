@@ -211,13 +211,12 @@ def run_round(
             return RoundRecord(name, seed, round_id, config.name, sseed, 0, 0, 0, "nothing_placed"), []
         index = {body: i for i, body in enumerate(world.bodies)}  # record order
         n_placed = len(index)
-        if config.arm is None:
-            gripper = Gripper(world, PandaHand())
-        else:
+        gripper = Gripper(world, PandaHand())
+        if config.arm is not None:
             from bayesgrasp.benchmark.arm_execution import attempt_with_arm, load_arm
 
+            # The free hand stays parked: oracle planners may still test grasps with it.
             motion_planner = load_arm(world, config.arm)
-            gripper = motion_planner.arm.hand
         failures = 0
         end = ""
         while not end:

@@ -17,7 +17,11 @@ same world, and write into ``--out``:
   map; 4-DoF: the planar angle);
 - ``result.json``: outcome, failure reason, planning time per stage,
   p(S = 1 | h, obs), the grasp pose, seeds and the model's sha256;
-- ``scene.json``: the scene record (``bayesgrasp.sim.scenes.SceneRecord``).
+- ``scene.json``: the scene record (``bayesgrasp.sim.scenes.SceneRecord``);
+- with ``--arm panda|ur5``: the grasp is planned for and executed by that arm (only grasps it
+  reaches, a collision-free path, position control: :mod:`bayesgrasp.planning.motion`,
+  :mod:`bayesgrasp.sim.arm_grasp`) instead of the free hand, and with ``--gif`` the execution
+  is filmed into ``arm.gif`` (TinyRenderer frames, Pillow).
 
 :func:`run_demo` is the whole job as a function (the CLI adds argument
 parsing and printing).
@@ -138,6 +142,8 @@ def run_demo(
     plan_seed: int = 0,
     plan_options: Mapping[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
+    arm: str | None = None,
+    gif: bool = False,
 ) -> dict[str, Any]:
     """Build a scene, render one view, plan, execute the best grasp and save the figures.
 
@@ -157,6 +163,9 @@ def run_demo(
             (e.g. ``n_prior``, ``k``, ``steps``, ``hmc_burn_in``) over
             :data:`DEMO_PLAN_OPTIONS`.
         progress: called with a short message as each stage starts.
+        arm: None (the free hand executes, default) or ``"panda"`` / ``"ur5"``: plan only grasps
+            that arm reaches (``plan(..., arm=)``) and execute through it.
+        gif: with ``arm``: film the execution into ``out/arm.gif``.
 
     Returns:
         The dict written to ``out/result.json`` (JSON types only): ``success``,
@@ -185,6 +194,10 @@ def run_demo(
     from bayesgrasp.sim.noise import dex
 
     say = progress if progress is not None else (lambda msg: None)
+    if arm is not None and arm not in ("panda", "ur5"):
+        raise ValueError(f"arm must be None, 'panda' or 'ur5', got {arm!r}")
+    if gif and arm is None:
+        raise ValueError("gif needs an arm (the free hand's lift test is not filmed)")
     if scene not in SCENES:
         raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
     if noise not in ("none", "dex"):
@@ -220,20 +233,26 @@ def run_demo(
         obs = Observation.from_depth(depth, intr.K, T_world_camera,
                                      metadata={"scene_seed": sseed, "renderer": frame.renderer})
 
-        say(f"plan: {dof}-DoF, plan seed {plan_seed}, {n_samples} posterior samples")
-        result_plan = plan(obs, net, generator=plan_seed, n_posterior_samples=n_samples, **options)
-        best = result_plan.best
-
-        say("execute: lift test of the best grasp (Panda hand)")
-        t = time.perf_counter()
-        gripper = Gripper(world, PandaHand())
-        lift = lift_test(world, gripper, best.T_world_grasp, finger_force=record.finger_torque,
-                         abort_on_contact=False, restore=False)
-        execute_s = time.perf_counter() - t
-        # As in the benchmark: success means the object is still held by the lifted hand.
-        success = bool(lift.label) and lift.object_id in world.bodies
-        reason = lift.reason if success or lift.reason != "success" else "object_not_held"
-        touched = names.get(lift.object_id) if lift.object_id is not None else None
+        say(f"plan: {dof}-DoF, plan seed {plan_seed}, {n_samples} posterior samples"
+            + (f", reachable by the {arm} arm" if arm else ""))
+        arm_info: dict[str, Any] | None = None
+        if arm is None:
+            result_plan = plan(obs, net, generator=plan_seed, n_posterior_samples=n_samples, **options)
+            best = result_plan.best
+            say("execute: lift test of the best grasp (Panda hand)")
+            t = time.perf_counter()
+            gripper = Gripper(world, PandaHand())
+            lift = lift_test(world, gripper, best.T_world_grasp, finger_force=record.finger_torque,
+                             abort_on_contact=False, restore=False)
+            execute_s = time.perf_counter() - t
+            # As in the benchmark: success means the object is still held by the lifted hand.
+            success = bool(lift.label) and lift.object_id in world.bodies
+            reason = lift.reason if success or lift.reason != "success" else "object_not_held"
+            held = lift.object_id
+        else:
+            result_plan, best, success, reason, held, execute_s, arm_info = _execute_with_arm(
+                world, obs, net, arm, gif, out_dir, plan_seed, n_samples, options, record.finger_torque, say)
+        touched = names.get(held) if held is not None else None
 
     say("figures: scene.png, posterior.png")
     import matplotlib
@@ -243,9 +262,9 @@ def run_demo(
     from bayesgrasp.viz.posterior import posterior_figure
     from bayesgrasp.viz.scene import scene_figure
 
-    T_grasps = np.stack([g.T_world_grasp for g in result_plan.grasps])
+    T_grasps = np.stack([g.T_world_grasp for g in result_plan.grasps]) if result_plan.grasps else None
     p = np.array([g.success_probability for g in result_plan.grasps])
-    scores = p if np.isfinite(p).all() else None
+    scores = p if T_grasps is not None and np.isfinite(p).all() else None
     samples = None if result_plan.samples is None else result_plan.samples.detach().to(torch.float64).numpy()
     sample_world = None
     if samples is not None:
@@ -253,6 +272,8 @@ def run_demo(
         T_ww = obs.T_world_workspace
         sample_world = samples[:, :3] @ T_ww[:3, :3].T + T_ww[:3, 3]
     files = {"scene": out_dir / "scene.png", "result": out_dir / "result.json", "record": out_dir / "scene.json"}
+    if arm_info is not None and arm_info.get("gif"):
+        files["gif"] = Path(arm_info["gif"])
     outcome = "success" if success else f"failure ({reason})"
     fig = scene_figure(obs.depth[0], frame.rgb, K=intr.K, T_world_camera=T_world_camera,
                        grasps=T_grasps, scores=scores, sample_positions=sample_world,
@@ -283,8 +304,27 @@ def run_demo(
         "object": touched,
         "timing": {k: float(v) for k, v in result_plan.timing.items()},
         "execute_s": execute_s,
+        **_grasp_fields(best, result_plan.success_rate.success_rate),
+        **({} if arm_info is None else {"arm": arm_info}),
+        "model": provenance,
+        "renderer": frame.renderer,
+        "bayesgrasp_version": __version__,
+        "files": {k: str(v) for k, v in files.items()},
+    }
+    files["result"].write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _grasp_fields(best: Any, p_scene: float) -> dict[str, Any]:
+    """result.json's fields of the executed grasp (None when the arm reached none)."""
+    import torch
+
+    if best is None:
+        return {"p_success": None, "p_success_scene": _finite_or_none(p_scene), "log_posterior": None,
+                "log_ratio": None, "width": None, "pose": None, "h": None}
+    return {
         "p_success": _finite_or_none(best.success_probability),
-        "p_success_scene": _finite_or_none(result_plan.success_rate.success_rate),
+        "p_success_scene": _finite_or_none(p_scene),
         "log_posterior": _finite_or_none(best.log_posterior),
         "log_ratio": _finite_or_none(best.log_ratio),
         "width": float(best.width),
@@ -295,13 +335,53 @@ def run_demo(
             "T_world_grasp": [[float(v) for v in row] for row in best.T_world_grasp],
         },
         "h": [float(v) for v in best.h.detach().to(torch.float64)],
-        "model": provenance,
-        "renderer": frame.renderer,
-        "bayesgrasp_version": __version__,
-        "files": {k: str(v) for k, v in files.items()},
     }
-    files["result"].write_text(json.dumps(result, indent=2) + "\n")
-    return result
+
+
+def _execute_with_arm(world: Any, obs: Any, net: Any, arm: str, gif: bool, out_dir: Path, plan_seed: int,
+                      n_samples: int, options: Mapping[str, Any], finger_force: float,
+                      say: Callable[[str], None]) -> tuple:
+    """Plan grasps the arm reaches and execute the first through it; optionally film it."""
+    from bayesgrasp.planning import plan
+    from bayesgrasp.planning.motion import MotionPlanner
+    from bayesgrasp.sim.arm import Arm, get_arm
+    from bayesgrasp.sim.arm_grasp import execute_grasp
+    from bayesgrasp.sim.gripper import PandaHand
+
+    planner = MotionPlanner(Arm(world, get_arm(arm), PandaHand()))
+    result_plan = plan(obs, net, generator=plan_seed, n_posterior_samples=n_samples, arm=planner, **options)
+    log = result_plan.reachability
+    info: dict[str, Any] = {"name": arm, "motion_planning_s": float(log.planning_time_s),
+                            "skipped_unreachable": list(log.skipped_unreachable), "replans": log.n_replans,
+                            "gif": None}
+    if result_plan.motion is None:
+        failures = [f for _, f in log.tried if f is not None]
+        reason = "no_path" if any(f.reason == "no_path" for f in failures) else "unreachable"
+        say(f"execute: the {arm} arm reaches none of the planned grasps ({reason})")
+        return result_plan, None, False, reason, None, 0.0, info
+    motion = result_plan.motion
+    say(f"execute: the {arm} arm (motion planned in {log.planning_time_s:.2f} s)")
+    recorder = None
+    if gif:
+        from bayesgrasp.viz.arm_frames import FrameRecorder
+
+        recorder = FrameRecorder(world)
+        recorder.snapshot()
+    t = time.perf_counter()
+    out = execute_grasp(planner.arm, motion.transit, motion.approach, motion.retreat,
+                        cartesian_step=planner.config.cartesian_step, finger_force=finger_force, on_step=recorder)
+    execute_s = time.perf_counter() - t
+    success = bool(out.label) and out.object_id in world.bodies
+    reason = out.reason if success or out.reason != "success" else "object_not_held"
+    info.update(motion_time_s=float(out.motion_time_s), path_time_s=float(motion.path_time_s),
+                transit_waypoints=int(len(motion.transit)))
+    if recorder is not None:
+        from bayesgrasp.viz.arm_frames import save_gif
+
+        recorder.snapshot()
+        say(f"film: {len(recorder.frames)} frames -> arm.gif")
+        info["gif"] = str(save_gif(recorder.frames, out_dir / "arm.gif", fps=20.0))
+    return result_plan, result_plan.best, success, reason, out.object_id, execute_s, info
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -326,6 +406,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="object set or folder (default random_urdfs_test, the held-out set)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--plan-seed", type=int, default=0, help="planner seed (default 0)")
+    p.add_argument("--arm", choices=("panda", "ur5"), default=None,
+                   help="plan grasps this arm reaches and execute through it (IK, OMPL path, position control)")
+    p.add_argument("--gif", action="store_true", help="--arm: film the execution into OUT/arm.gif")
     # Advanced / testing: extra keyword arguments of bayesgrasp.planning.plan as a JSON object.
     p.add_argument("--plan-options", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
@@ -359,10 +442,9 @@ def run(args: argparse.Namespace) -> int:
 
     r = run_demo(scene=args.scene, seed=args.seed, dof=args.dof, model=args.model, out=args.out,
                  n_samples=args.samples, noise=args.noise, objects=args.objects, plan_seed=args.plan_seed,
-                 plan_options=options, progress=progress)
+                 plan_options=options, progress=progress, arm=args.arm, gif=args.gif)
     timing = r["timing"]
     stages = ", ".join(f"{k} {v:.2f}" for k, v in timing.items() if k != "total")
-    pos, q = r["pose"]["position"], r["pose"]["quat_xyzw"]
     p = "n/a" if r["p_success"] is None else f"{r['p_success']:.3f}"
     print(f"{r['scene']} scene, seed {r['seed']}: {r['n_objects']} objects; {r['dof']}-DoF model "
           f"{r['model']['path']}")
@@ -370,9 +452,16 @@ def run(args: argparse.Namespace) -> int:
           f"{', object ' + r['object'] if r['object'] else ''})")
     print(f"planning time: {timing['total']:.2f} s ({stages}); execution {r['execute_s']:.2f} s")
     print(f"estimated p(S=1 | h, obs) = {p}")
-    print(f"grasp (world frame): position ({pos[0]:.4f}, {pos[1]:.4f}, {pos[2]:.4f}) m, "
-          f"quat_xyzw ({q[0]:.4f}, {q[1]:.4f}, {q[2]:.4f}, {q[3]:.4f})")
-    for key in ("scene", "posterior", "result", "record"):
+    if r["pose"] is not None:
+        pos, q = r["pose"]["position"], r["pose"]["quat_xyzw"]
+        print(f"grasp (world frame): position ({pos[0]:.4f}, {pos[1]:.4f}, {pos[2]:.4f}) m, "
+              f"quat_xyzw ({q[0]:.4f}, {q[1]:.4f}, {q[2]:.4f}, {q[3]:.4f})")
+    if r.get("arm") is not None:
+        a = r["arm"]
+        print(f"arm {a['name']}: motion planning {a['motion_planning_s']:.2f} s, {a['replans']} replans, "
+              f"{len(a['skipped_unreachable'])} grasps out of reach"
+              + (f"; motion {a['motion_time_s']:.2f} s simulated" if "motion_time_s" in a else ""))
+    for key in ("scene", "posterior", "result", "record", "gif"):
         if key in r["files"]:
             print(f"wrote {r['files'][key]}")
     if "posterior" not in r["files"]:

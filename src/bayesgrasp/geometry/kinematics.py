@@ -40,6 +40,9 @@ __all__ = ["IKResult", "Joint", "KinematicChain", "interpolate_joints", "rotatio
 
 #: Iterations every restart gets before a target's first solution ends the search.
 _MIN_ITERATIONS = 30
+#: A restart whose error has not fallen by 1 % in this many iterations stops (stuck at a limit
+#: or in a local minimum).
+_PATIENCE = 20
 
 #: Joint kinds a :class:`Joint` may be.
 JOINT_KINDS = ("revolute", "prismatic", "fixed")
@@ -366,19 +369,43 @@ def solve_ik(
     tgt = target[:, None].expand(B, R, 4, 4)
     eye6 = torch.eye(6, dtype=dtype)
     lam2 = damping ** 2
+    # Active set over the B * R problems: only those still iterating are computed. A problem
+    # stops when it converges, when its target has a converged restart and every restart had
+    # _MIN_ITERATIONS (to offer nearer ones), or when its error stalls for _PATIENCE iterations.
+    qf, tf = q.reshape(B * R, n).clone(), tgt.reshape(B * R, 4, 4)
+    owner = torch.arange(B).repeat_interleave(R)
+    active = torch.ones(B * R, dtype=torch.bool)
+    converged = torch.zeros(B * R, dtype=torch.bool)
+    best = torch.full((B * R,), math.inf, dtype=dtype)
+    stall = torch.zeros(B * R, dtype=torch.long)
     for it in range(max_iterations):
-        T, J = chain.jacobian(q)
-        e = _pose_error(T, tgt)
-        done = (e[..., :3].norm(dim=-1) <= position_tolerance) & (e[..., 3:].norm(dim=-1) <= rotation_tolerance)
-        # Done when every restart converged, or every target has a solution and the restarts
-        # had _MIN_ITERATIONS to offer nearer ones.
-        if bool(done.all()) or (it >= _MIN_ITERATIONS and bool(done.any(-1).all())):
+        idx = active.nonzero().squeeze(1)
+        if idx.numel() == 0:
             break
-        A = _mm(J, J.transpose(-1, -2)) + lam2 * eye6
-        dq = _mv(J.transpose(-1, -2), _spd_solve(A, e))
+        T, J = chain.jacobian(qf[idx])
+        e = _pose_error(T, tf[idx])
+        pe_a, re_a = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+        conv = (pe_a <= position_tolerance) & (re_a <= rotation_tolerance)
+        converged[idx] = conv
+        err = pe_a + 0.1 * re_a
+        improved = err < 0.99 * best[idx]
+        best[idx] = torch.where(improved, err, best[idx])
+        stall[idx] = torch.where(improved, torch.zeros_like(stall[idx]), stall[idx] + 1)
+        stop = conv | (stall[idx] >= _PATIENCE)
+        if it >= _MIN_ITERATIONS:
+            solved = torch.zeros(B, dtype=torch.bool).index_fill_(0, owner[converged], True)
+            stop = stop | solved[owner[idx]]
+        active[idx[stop]] = False
+        go = ~stop
+        if not bool(go.any()):
+            continue
+        Jg, eg = J[go], e[go]
+        A = _mm(Jg, Jg.transpose(-1, -2)) + lam2 * eye6
+        dq = _mv(Jg.transpose(-1, -2), _spd_solve(A, eg))
         norm = dq.norm(dim=-1, keepdim=True)
         dq = dq * torch.clamp(max_step / torch.clamp(norm, min=1e-12), max=1.0)
-        q = torch.where(done[..., None], q, torch.clamp(q + dq, lo, hi))
+        qf[idx[go]] = torch.clamp(qf[idx[go]] + dq, lo, hi)
+    q = qf.reshape(B, R, n)
     T = chain.forward(q)
     e = _pose_error(T, tgt)
     pe, re = e[..., :3].norm(dim=-1), e[..., 3:].norm(dim=-1)
