@@ -13,15 +13,20 @@ axis-angle vector (rad)) in the base frame, the step's norm capped and the joint
 their limits after every step. Restart 0 starts from ``q_init`` (when given); the others from
 configurations drawn uniformly within the limits with the caller's generator. Per target, the
 converged restart nearest to ``q_init`` (else the one of smallest error) is returned.
+Problems stop one by one (only active ones are computed): when converged, when their target
+has a converged restart and 30 iterations have passed, or when their error has not fallen by
+1 % for 20 iterations (stuck at a limit or in a local minimum).
 
-Why our own solver rather than pytorch-kinematics or Pinocchio: the arms here have 6-7
-revolute joints, so FK is a handful of batched 4x4 products that torch does as fast as any
-library at the batch sizes the planner needs (tens of grasps x 3 poses x a few restarts, see
-``benchmarks/bench_ik.py`` for measured times); pytorch-kinematics would add a dependency
-tree (its own URDF parser and helper packages) for the same algorithm, and Pinocchio
-(C++, one configuration per call from Python, a ~100 MB wheel) is not batched in torch and
-does not take a torch generator for its restarts.  Keeping it here also keeps the house rules:
-every restart is drawn from the caller's generator, limits are enforced, shapes are checked.
+Why our own solver rather than pytorch-kinematics or Pinocchio (measured with
+``benchmarks/bench_ik.py``, docs/BENCHMARKS.md section 9): on the planner's batch sizes (1-240
+grasp poses x 8 restarts, float64, one thread) this solver and pytorch-kinematics 0.10 (its
+``PseudoInverseIK``, same restarts, tolerances and iteration cap) take about the same time
+(within x1.5 either way; ours 3x faster on 240 UR5 targets) and solve the same share of
+reachable targets (90-100 %), so speed does not decide. What does: pytorch-kinematics adds a
+dependency tree (its own URDF parser, ``arm_pytorch_utilities``, ``pytorch_seed``, ``lxml``,
+``absl-py``) and draws its restarts from torch's global RNG, which the house rules forbid; here
+every restart comes from the caller's generator. Pinocchio (C++, one configuration per call
+from Python, a large wheel, not batched in torch) was not measured.
 """
 
 from __future__ import annotations
