@@ -65,6 +65,10 @@ def test_manifest_records_ranges_counts_and_rate(reference) -> None:
     assert m["summary"]["scenes"] == 3 and m["summary"]["grasps"] == 12
     assert m["summary"]["positive_rate"] == m["summary"]["positives"] / 12
     assert not list(reference.glob("*.tmp"))
+    # Each shard's seconds by stage (the dataset's CPU budget), all of them positive.
+    for r in m["shards"].values():
+        assert set(r["timings"]) >= {"scene", "render", "perception", "proposal", "lift", "storage"}
+        assert r["timings"]["lift"] > 0 and all(v >= 0 for v in r["timings"].values())
 
 
 def test_two_runs_with_the_same_seeds_are_identical(cfg, reference, tmp_path) -> None:

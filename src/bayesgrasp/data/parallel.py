@@ -303,7 +303,8 @@ def _run_locked(cfg: dict[str, Any], folder: Path, lock: FolderLock, t0: float, 
 
     def landed(result: ShardResult) -> None:
         manifest.add(ShardRecord(name=result.name, checksum=result.checksum, seeds=list(result.seeds),
-                                 counts=dict(result.counts)))
+                                 counts=dict(result.counts),
+                                 timings={k: round(float(v), 3) for k, v in result.timings.items()}))
         _update_summary(manifest)
         manifest.save(folder)
         for k, v in result.timings.items():

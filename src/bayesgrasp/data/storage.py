@@ -222,6 +222,9 @@ class ShardRecord:
     seeds: list[int]
     counts: dict[str, int] = field(default_factory=dict)
     finished_at: float = 0.0
+    #: Seconds by stage (scene, render, perception, proposal, lift, storage) in the
+    #: worker that made it: a dataset's CPU budget is the sum (absent in older manifests).
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def _seed_span(first: int, stop: int) -> str:
