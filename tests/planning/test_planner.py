@@ -134,6 +134,17 @@ def test_plan_end_to_end_with_an_untrained_model(dof):
     assert {"posterior", "init", "optimise", "total"} <= set(result.timing)
     again = plan(obs, model, generator=0, n_prior=200, k=5, steps=5, n_success_samples=100)
     assert np.allclose(again.best.T_world_grasp, result.best.T_world_grasp)
+    # min_probability keeps exactly the grasps at or above it, in rank order; above all: none.
+    probs = [gr.success_probability for gr in result.grasps]
+    cut = sorted(probs)[len(probs) // 2]
+    kept = plan(obs, model, generator=0, n_prior=200, k=5, steps=5, n_success_samples=100, min_probability=cut)
+    assert [gr.success_probability for gr in kept.grasps] == [p for p in probs if p >= cut]
+    none = plan(obs, model, generator=0, n_prior=200, k=5, steps=5, n_success_samples=100,
+                min_probability=min(1.0, max(probs) + 1e-9))
+    assert none.grasps == [] or max(probs) >= 1.0
+    for bad in (-0.1, 1.5, "0.5", True):
+        with pytest.raises(ValueError, match="min_probability"):
+            plan(obs, model, generator=0, min_probability=bad)
 
 
 def test_fingertip_centred_grasp_lifts_a_box_in_simulation():

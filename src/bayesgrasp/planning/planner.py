@@ -372,6 +372,7 @@ def plan(
     prior_sampler: str = "rejection",
     arm: Any = None,
     max_replans: int = 3,
+    min_probability: float | None = None,
     **options: Any,
 ) -> GraspPlan:
     """Plan grasps for one observation with a trained :class:`GraspModel`.
@@ -392,6 +393,11 @@ def plan(
             the grasps before the one chosen are dropped, those after it kept if IK reaches them.
             No reachable grasp: ``grasps == []`` and ``motion is None``.
         max_replans: with ``arm``: failed motions allowed after the first (default 3, the thesis').
+        min_probability: None (default: every ranked grasp) or a probability in [0, 1]: grasps
+            whose ``success_probability`` (the model's calibrated estimate when its checkpoint
+            carries a calibrator) is below it are dropped before any motion is planned;
+            ``grasps == []`` then means "no grasp worth trying" (the plan is still returned,
+            with its ``success_rate``, so the caller can report how low the odds were).
         **options: see :func:`plan_posterior` (n_prior, k, steps, method,
             n_alternatives, n_posterior_samples, ...).
 
@@ -415,11 +421,18 @@ def plan(
             raise TypeError(f"arm must be a bayesgrasp.planning.motion.MotionPlanner, got {type(arm).__name__}")
         if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
             raise ValueError(f"max_replans must be an int >= 0, got {max_replans!r}")
+    if min_probability is not None and not (
+            isinstance(min_probability, (int, float)) and not isinstance(min_probability, bool)
+            and 0.0 <= float(min_probability) <= 1.0):
+        raise ValueError(f"min_probability must be None or a probability in [0, 1], got {min_probability!r}")
     g = torch_generator(generator)
     t = time.perf_counter()
     cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))
     posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler)
     result = plan_posterior(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)
+    if min_probability is not None:
+        result = replace(result, grasps=[gr for gr in result.grasps
+                                         if gr.success_probability >= float(min_probability)])
     if arm is None:
         return result
     return _restrict_to_arm(result, arm, int(torch.randint(0, 2**62, (1,), generator=g)), max_replans)
