@@ -145,3 +145,15 @@ def test_members_that_cannot_be_stacked_are_evaluated_one_by_one() -> None:
     torch.testing.assert_close(ens.embedded_evaluator(x_emb)(theta), expected)
     with pytest.raises(ValueError, match="one configuration"):
         StackedGraspEstimators(list(ens.members))
+
+
+@pytest.mark.parametrize("dof", [4, 6])
+def test_no_grasps_give_an_empty_result_like_the_member_by_member_path(dof: int) -> None:
+    # A mixture proposal may hand a component zero draws; their density is then evaluated on (0, T).
+    ens = _ensemble(dof, "mean_ratio", False)
+    x_emb = ens.embed_x(_planes(1, seed=0))[0].detach()
+    empty = _grasps((0,), dof, 0, False)
+    batched = ens.member_log_r_embedded(empty, x_emb)
+    assert batched.shape == (4, 0)
+    assert ens.member_log_r_embedded(empty, x_emb, batched=False).shape == (4, 0)
+    assert ens.forward_embedded(empty, x_emb).shape == (0,)

@@ -439,6 +439,8 @@ class StackedGraspEstimators:
         check_last_dim(x_embedded, self.k * self.x_embedded_features, "x_embedded")
 
         def evaluate(grouped: torch.Tensor, x_obs: torch.Tensor) -> torch.Tensor:
+            if grouped.shape[1] == 0:  # no grasps: nothing to crop or reshape
+                return grouped.new_zeros(self.k, *grouped.shape[:2])
             return self.member_log_r_planes(grouped, self.stacked_planes(x_obs))
 
         return _grouped_by_observation(theta.to(self.dtype), x_embedded, evaluate)
