@@ -100,3 +100,18 @@ def test_bad_calibrators_are_refused():
         tiny_model(calibrator=TemperatureCalibrator())
     with pytest.raises(ValueError, match="unknown calibrator kind"):
         tiny_model(calibrator={"kind": "beta"})
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_scene_probability_is_the_prior_mean_of_the_calibrated_grasp_probabilities(labelled):
+    # p(S = 1 | obs) reported beside the grasps must be the prior expectation of the per-grasp
+    # numbers the user sees: with a calibrator, of the calibrated ones.
+    model = tiny_model(temperature(2.5, -1.0), labelled=labelled)
+    post = GraspPosterior.from_model(model, cloud(), rng=0)
+    h = post.prior.sample((256,), generator=2)
+    est = post.estimate_success_rate(samples=h)
+    per_grasp = post.success_probability(h, est.success_rate)
+    assert est.prior_mean == pytest.approx(float(per_grasp.mean()), abs=1e-12)
+    post.calibrator = None
+    raw = post.estimate_success_rate(samples=h)
+    assert abs(raw.prior_mean - est.prior_mean) > 1e-3  # the calibrator moved both together

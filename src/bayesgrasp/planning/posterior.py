@@ -223,8 +223,9 @@ class SuccessRateEstimate:
     Attributes:
         success_rate: p, the least-squares solution of r1 p + r0 (1 - p) = 1
             (or the given ``success_rate`` for unlabelled ratios).
-        prior_mean: the prior mean of the reported p(S = 1 | h, obs); equals
-            ``success_rate`` for calibrated ratios.
+        prior_mean: the prior mean of the reported p(S = 1 | h, obs) (after the model's
+            calibrator, when it has one): the scene's success probability consistent with
+            the per-grasp ones; equals ``success_rate`` for calibrated ratios.
         residual: root-mean-square of r1 p + r0 (1 - p) - 1 over the samples
             (0 for exact ratios; NaN for unlabelled ratios).
         n: prior samples used.
@@ -397,7 +398,7 @@ class GraspPosterior:
             r1 = torch.exp((self.log_ratio(h, 1.0) if log_r1 is None else log_r1).to(torch.float64))
             if not self.labelled:
                 p = float(self.success_rate)  # type: ignore[arg-type]
-                return SuccessRateEstimate(p, float((r1 * p).clamp(max=1.0).mean()), float("nan"), n)
+                return SuccessRateEstimate(p, float(self._calibrated((r1 * p).clamp(max=1.0)).mean()), float("nan"), n)
             r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
         if self.success_rate is not None:
             p = float(self.success_rate)
@@ -406,7 +407,7 @@ class GraspPosterior:
             denom = float((d * d).sum())
             p = float((d * (1.0 - r0)).sum()) / denom if denom > 0 else float("nan")
             p = min(max(p, 0.0), 1.0) if math.isfinite(p) else float("nan")
-        ps = self._normalised_success(r1, r0, p)
+        ps = self._calibrated(self._normalised_success(r1, r0, p))
         residual = float(torch.sqrt(((r1 * p + r0 * (1 - p) - 1.0) ** 2).mean()))
         return SuccessRateEstimate(p, float(ps.mean()), residual, n)
 
