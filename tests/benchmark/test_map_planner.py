@@ -139,4 +139,6 @@ def test_a_whole_benchmark_round_runs(model6, tmp_path):
     assert len(grasps) == rounds[0].n_attempts
     assert all(g.score == 1.0 and g.width == pytest.approx(model6.max_opening) for g in grasps)  # the MAP ran
     assert all(0.0 <= v <= 0.3 for g in grasps for v in (g.x, g.y))
+    # Each executed grasp logs the model's p(S = 1 | h, obs), a probability (not the -1 of "none").
+    assert all(0.0 <= g.p_success <= 1.0 for g in grasps)
     assert "map6" in summaries

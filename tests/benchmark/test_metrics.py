@@ -122,3 +122,38 @@ def test_csv_round_trip_and_append(tmp_path) -> None:
         append_csv(tmp_path / "r2.csv", grasps[:1], RoundRecord)
     with pytest.raises(FileNotFoundError):
         read_round_log(tmp_path / "missing.csv")
+
+
+def test_logs_without_the_p_success_column_still_read(tmp_path) -> None:
+    # Logs written before p_success existed resume and report: the column reads as -1 (none).
+    grasps, _ = _logs()
+    write_csv(tmp_path / "grasps.csv", grasps)
+    lines = (tmp_path / "grasps.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    i = header.index("p_success")
+    old = "\n".join(",".join(c for j, c in enumerate(line.split(",")) if j != i) for line in lines) + "\n"
+    (tmp_path / "old.csv").write_text(old)
+    assert read_grasp_log(tmp_path / "old.csv") == grasps
+    assert all(g.p_success == -1.0 for g in read_grasp_log(tmp_path / "old.csv"))
+    # A required column is still required.
+    j = header.index("label")
+    bad = "\n".join(",".join(c for k, c in enumerate(line.split(",")) if k != j) for line in lines) + "\n"
+    (tmp_path / "bad.csv").write_text(bad)
+    with pytest.raises(ValueError, match="label"):
+        read_grasp_log(tmp_path / "bad.csv")
+
+
+def test_appending_to_a_log_of_the_older_format_rewrites_it_first(tmp_path) -> None:
+    grasps, _ = _logs()
+    write_csv(tmp_path / "grasps.csv", grasps[:3])
+    lines = (tmp_path / "grasps.csv").read_text().splitlines()
+    i = lines[0].split(",").index("p_success")
+    (tmp_path / "grasps.csv").write_text(
+        "\n".join(",".join(c for j, c in enumerate(line.split(",")) if j != i) for line in lines) + "\n")
+    from dataclasses import replace
+
+    newer = [replace(g, p_success=0.25) for g in grasps[3:]]
+    append_csv(tmp_path / "grasps.csv", newer, GraspRecord)
+    back = read_grasp_log(tmp_path / "grasps.csv")
+    assert back == grasps[:3] + newer
+    assert (tmp_path / "grasps.csv").read_text().splitlines()[0].endswith("p_success")

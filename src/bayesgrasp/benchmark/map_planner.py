@@ -17,8 +17,9 @@ Scores: a benchmark score lies in [0, 1], a log posterior does not. Each
 grasp's score is ``exp(log_posterior - max log_posterior)``: the posterior
 density relative to the MAP's (1 for the best grasp), which ranks exactly as the
 log posterior does (for ``"ratio"``: the ratio relative to the best one). The
-raw values, p(S = 1 | h, obs) estimates and the stage timings of the last call
-are in :attr:`MAPPlanner.last_plan`.
+raw values and the stage timings of the last call are in :attr:`MAPPlanner.last_plan`;
+each grasp's p(S = 1 | h, obs) estimate (calibrated when the model carries a
+calibrator) travels as :attr:`Grasp.success_probability` into the logs (``p_success``).
 
 Randomness: one ``torch.Generator`` seeded at construction feeds every plan
 (the point-cloud resampling seed, the prior draws); :meth:`reseed` restarts
@@ -155,8 +156,13 @@ class MAPPlanner:
             return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
         best = max(g.log_posterior for g in kept)
         grasps = tuple(
-            Grasp(g.position, g.quat_xyzw, g.width, min(1.0, math.exp(g.log_posterior - best)), self.name)
+            Grasp(g.position, g.quat_xyzw, g.width, min(1.0, math.exp(g.log_posterior - best)), self.name,
+                  _probability(g.success_probability))
             for g in kept
         )
         return PlannerOutput(grasps, np.array([g.score for g in grasps]), time.perf_counter() - t0)
 
+
+def _probability(p: float) -> float:
+    """A success probability for the logs: clipped into [0, 1], NaN kept."""
+    return p if math.isnan(p) else min(1.0, max(0.0, float(p)))

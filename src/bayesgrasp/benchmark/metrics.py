@@ -22,7 +22,7 @@ import math
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +78,9 @@ class GraspRecord:
     reason: str
     object_id: int
     planning_time_s: float
+    #: The planner's p(S = 1 | h, obs) for this grasp in [0, 1]; -1 when it gives none (VGN,
+    #: heuristics) and in logs written before the column existed (a number, so rows compare equal).
+    p_success: float = -1.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,8 @@ class RoundRecord:
 def _convert(cls: type, row: dict[str, str], path: str, line: int) -> object:
     kwargs = {}
     for f in fields(cls):
+        if f.name not in row and f.default is not MISSING:
+            continue  # a column added later: older logs read with its default
         if f.name not in row:
             raise ValueError(f"{path}: column {f.name!r} missing (line {line})")
         raw = row[f.name]
@@ -140,6 +145,18 @@ def append_csv(path: str | os.PathLike[str], records: Sequence[GraspRecord | Rou
     p = Path(path)
     names = [f.name for f in fields(cls)]
     new = not p.exists() or p.stat().st_size == 0
+    if not new:
+        with open(p, newline="") as fh:
+            header = next(csv.reader(fh), [])
+        if header != names:
+            # A log of an older format (a column added since): rewrite it in today's first,
+            # so the appended rows line up with the header.
+            old_rows = _read(p, cls)
+            if old_rows:
+                write_csv(p, old_rows)
+            else:
+                new = True
+                p.unlink()
     with open(p, "a", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=names)
         if new:
@@ -158,7 +175,8 @@ def _read(path: str | os.PathLike[str], cls: type) -> list:
         raise FileNotFoundError(f"no log at {p}")
     with open(p, newline="") as fh:
         reader = csv.DictReader(fh)
-        missing = [f.name for f in fields(cls) if f.name not in (reader.fieldnames or [])]
+        missing = [f.name for f in fields(cls)
+                   if f.name not in (reader.fieldnames or []) and f.default is MISSING]
         if missing:
             raise ValueError(f"{p} is not a {cls.__name__} log: columns {missing} missing")
         return [_convert(cls, row, str(p), i + 2) for i, row in enumerate(reader)]

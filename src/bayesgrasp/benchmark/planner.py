@@ -66,6 +66,9 @@ class Grasp:
             spawns the hand fully open; the width is logged and used for filtering).
         score: planner confidence in [0, 1] (ranking key).
         planner: name of the planner that proposed it.
+        success_probability: the planner's estimate of p(S = 1 | h, obs) in [0, 1] (the
+            calibrated one for models that carry a calibrator), or NaN when it has none
+            (VGN's quality, heuristics); logged as ``p_success``.
     """
 
     position: np.ndarray
@@ -73,6 +76,7 @@ class Grasp:
     width: float
     score: float
     planner: str = ""
+    success_probability: float = float("nan")
 
     def __post_init__(self) -> None:
         p = _vector(self.position, 3, "position")
@@ -88,6 +92,11 @@ class Grasp:
             raise ValueError(f"score must be a number in [0, 1], got {self.score!r}")
         if not isinstance(self.planner, str):
             raise TypeError(f"planner must be a str, got {type(self.planner).__name__}")
+        sp = self.success_probability
+        if not (isinstance(sp, (int, float, np.floating, np.integer)) and not isinstance(sp, bool)
+                and (math.isnan(sp) or 0.0 <= sp <= 1.0)):
+            raise ValueError(f"success_probability must be in [0, 1] or NaN, got {sp!r}")
+        object.__setattr__(self, "success_probability", float(sp))
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "quat_xyzw", q / n)
         object.__setattr__(self, "width", float(self.width))

@@ -34,6 +34,7 @@ hand (:mod:`bayesgrasp.benchmark.arm_execution`) and ``arm.csv`` holds one
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -263,6 +264,7 @@ def run_round(
                     reason=reason,
                     object_id=index.get(held, -1) if success else -1,
                     planning_time_s=out.planning_time_s,
+                    p_success=-1.0 if math.isnan(g.success_probability) else g.success_probability,
                 )
             )
             failures = 0 if success else failures + 1
