@@ -21,8 +21,14 @@ For a grasp ``T_world_grasp`` (4, 4) and an :class:`~bayesgrasp.sim.arm.Arm` in 
    ``partialShortcutPath``, fixed step counts) -> no path within ``planning_time`` ->
    ``"no_path"``.
 
-Collision checking uses the arm's world as it is (for real use, a world rebuilt from the
-observation); the arm is teleported for queries and put back where it was.
+Collision checking uses the arm's world as it is; the arm is teleported for queries and put
+back where it was.  In simulation that world holds the scene.  For real use, where there is no
+simulated scene, :meth:`MotionPlanner.from_observation` builds the world from what the cameras
+saw (:class:`~bayesgrasp.planning.collision_map.CollisionMap`: the observed cloud voxelised into
+padded static boxes, optionally the unseen space of a TSDF as occupied, and the table plane) in a
+fresh PyBullet world that holds only the arm and its hand.  Every check also counts
+self-collisions (:meth:`~bayesgrasp.sim.arm.Arm.self_collision`): the arm's non-adjacent links
+against each other and the hand's links against the arm's links off the flange it is mounted on.
 
 Randomness: the IK restarts draw from a torch generator and OMPL's samplers from OMPL's
 process-wide seed generator, which this module reseeds (``ompl.util.RNG.setSeed``) before
@@ -47,8 +53,12 @@ import torch
 
 from bayesgrasp.geometry.kinematics import interpolate_joints, solve_ik
 from bayesgrasp.geometry.transforms import check_transform, translation
+from bayesgrasp.planning.collision_map import DEFAULT_HIGH, DEFAULT_LOW, CollisionMap
+from bayesgrasp.planning.observation import Observation
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
-from bayesgrasp.sim.arm import Arm
+from bayesgrasp.sim.arm import Arm, ArmSpec
+from bayesgrasp.sim.gripper import GripperSpec
+from bayesgrasp.sim.world import World
 
 __all__ = ["GraspMotion", "MotionConfig", "MotionFailure", "MotionPlanner", "ReachabilityLog", "first_reachable"]
 
@@ -184,6 +194,94 @@ class MotionPlanner:
         self.chain = arm.spec.tcp_chain(arm.hand.spec)
         lo, hi = self.chain.limits()
         self.lower, self.upper = lo.numpy(), hi.numpy()
+        #: The observed geometry the world was built from (None: the arm's world as given).
+        self.collision_map: CollisionMap | None = None
+        self._owned_world: World | None = None
+
+    @classmethod
+    def from_collision_map(cls, collision_map: CollisionMap, arm: ArmSpec, hand: GripperSpec,
+                           config: MotionConfig | None = None) -> MotionPlanner:
+        """A planner in a fresh world holding only ``arm`` (at home) with ``hand`` and ``collision_map``.
+
+        The world belongs to the planner: :meth:`close` it (or use the planner as a context manager).
+        """
+        if not isinstance(collision_map, CollisionMap):
+            raise TypeError(f"collision_map must be a CollisionMap, got {type(collision_map).__name__}")
+        if not isinstance(arm, ArmSpec):
+            raise TypeError(f"arm must be an ArmSpec (e.g. bayesgrasp.sim.arm.UR5Arm()), got {type(arm).__name__}")
+        if not isinstance(hand, GripperSpec):
+            raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
+        world = World()
+        try:
+            collision_map.add_to(world)
+            loaded = Arm(world, arm, hand)
+            if loaded.in_collision(np.asarray(arm.home), hand=True):
+                raise ValueError(f"{arm.name}: the arm at home is in collision with the observed scene "
+                                 f"({collision_map.n_boxes} boxes); is the arm itself in the cloud? Shrink the crop")
+            planner = cls(loaded, config)
+        except BaseException:
+            world.close()
+            raise
+        planner.collision_map = collision_map
+        planner._owned_world = world
+        return planner
+
+    @classmethod
+    def from_observation(
+        cls,
+        observation: Observation,
+        arm: ArmSpec,
+        hand: GripperSpec,
+        *,
+        config: MotionConfig | None = None,
+        voxel_size: float = 0.01,
+        padding: float = 0.005,
+        low: Sequence[float] = DEFAULT_LOW,
+        high: Sequence[float] = DEFAULT_HIGH,
+        unknown: str = "free",
+        table_seed: int | None = None,
+    ) -> MotionPlanner:
+        """A planner for a real robot: its collision world built from the observation alone.
+
+        The observed points above the table become static boxes (``voxel_size`` grid in the
+        workspace frame, each grown by ``padding``), the table the plane z = 0.05 of the
+        workspace frame, ``unknown="occupied"`` adds the unseen space of a TSDF; see
+        :class:`~bayesgrasp.planning.collision_map.CollisionMap` for why ``"free"`` is the default.
+        The world holds nothing else (no simulated scene): ``arm.T_world_base`` must be in the
+        observation's world frame.  Then ``plan(observation, model, arm=planner)``.
+
+        Args:
+            observation: the depth views.
+            arm, hand: the arm and the hand on it.
+            config: motion settings.
+            voxel_size, padding, low, high, unknown, table_seed: see
+                :meth:`CollisionMap.from_observation <bayesgrasp.planning.collision_map.CollisionMap.from_observation>`.
+
+        Raises:
+            TypeError: wrong argument types.
+            ValueError: bad sizes or crop, or the arm at home touches the observed boxes.
+        """
+        cmap = CollisionMap.from_observation(observation, voxel_size=voxel_size, padding=padding, low=low,
+                                             high=high, unknown=unknown, table_seed=table_seed)  # type: ignore[arg-type]
+        return cls.from_collision_map(cmap, arm, hand, config)
+
+    def close(self) -> None:
+        """Close the world :meth:`from_observation` built (nothing for a planner given an arm)."""
+        if self._owned_world is not None:
+            self._owned_world.close()
+            self._owned_world = None
+
+    def __enter__(self) -> MotionPlanner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def state_valid(self, q: np.ndarray) -> bool:
+        """The path's validity check of one configuration (n,): the arm and the open hand clear of every
+        obstacle by ``collision_margin`` and free of self-collision (arm-arm and hand-arm)."""
+        return not self.arm.in_collision(np.asarray(q, dtype=np.float64), margin=self.config.collision_margin,
+                                         hand=True)
 
     # ------------------------------------------------------------- helpers
     def _candidates(self, T: np.ndarray) -> list[np.ndarray]:
@@ -312,8 +410,7 @@ class MotionPlanner:
         cfg, arm = self.config, self.arm
 
         def valid(state) -> bool:
-            q = np.array([state[i] for i in range(n)])
-            return not arm.in_collision(q, margin=cfg.collision_margin, hand=True)
+            return self.state_valid(np.array([state[i] for i in range(n)]))
 
         n = self.chain.n_dof
         if arm.in_collision(q_from, margin=cfg.collision_margin) or arm.in_collision(q_to, margin=cfg.collision_margin):

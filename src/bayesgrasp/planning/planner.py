@@ -386,7 +386,8 @@ def plan(
         prior_sampler: "rejection" (exact) or "hmc" for the prior draws.
         arm: None (default: grasps for a free hand, as always) or a
             :class:`~bayesgrasp.planning.motion.MotionPlanner` (an arm in a world holding the
-            scene): then only grasps the arm can reach are returned, the first with its
+            scene; on a real robot ``MotionPlanner.from_observation(observation, arm_spec, hand)``,
+            whose world is built from the observed cloud): then only grasps the arm can reach are returned, the first with its
             collision-free motion in :attr:`GraspPlan.motion`: ranked grasps without an IK
             solution are dropped, the others tried in order, moving on when a motion fails, at
             most ``max_replans`` times after the first (:func:`~bayesgrasp.planning.motion.first_reachable`);

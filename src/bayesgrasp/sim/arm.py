@@ -318,6 +318,7 @@ class Arm:
             for h in [-1, *self.hand.links]:
                 pybullet.setCollisionFilterPair(self.body, self.hand.body, a, h, 0, physicsClientId=c)
         self.self_pairs = self._self_collision_pairs()
+        self.hand_pairs = self._hand_arm_pairs()
         self.hold(np.asarray(spec.home))
 
     # -------------------------------------------------------------- state
@@ -367,17 +368,73 @@ class Arm:
         self.hold(np.asarray(self.spec.home))
 
     # ---------------------------------------------------------- collisions
+    def _rigid_group(self, link: int) -> int:
+        """The movable link (or the base, -1) that ``link`` is welded to through fixed joints."""
+        c = self.client
+        while link >= 0:
+            info = pybullet.getJointInfo(self.body, link, physicsClientId=c)
+            if info[2] != pybullet.JOINT_FIXED:
+                return link
+            link = int(info[16])
+        return -1
+
+    def _parent_group(self, group: int) -> int | None:
+        """The rigid group a movable link's joint hangs from (None for the base)."""
+        if group < 0:
+            return None
+        parent = int(pybullet.getJointInfo(self.body, group, physicsClientId=self.client)[16])
+        return self._rigid_group(parent)
+
     def _self_collision_pairs(self) -> list[tuple[int, int]]:
-        """Link pairs two or more joints apart that are clear of each other at home (checked later)."""
+        """Arm link pairs checked against each other: not on one rigid part (links welded by fixed
+        joints), not adjacent (one part hanging from the other by a joint), and clear of each other
+        at home (the set-up the URDF was authored in)."""
         pairs = []
         c = self.client
+        group = {a: self._rigid_group(a) for a in self.links}
         for a in self.links:
             for b in self.links:
-                if b - a < 2:
+                if b <= a:
+                    continue
+                ga, gb = group[a], group[b]
+                if ga == gb or self._parent_group(ga) == gb or self._parent_group(gb) == ga:
                     continue
                 if not pybullet.getClosestPoints(self.body, self.body, 0.0, a, b, physicsClientId=c):
                     pairs.append((a, b))
         return pairs
+
+    def _hand_arm_pairs(self) -> list[tuple[int, int]]:
+        """(arm link, hand link) pairs checked against each other: every hand link (palm ``-1`` and
+        fingers) against every arm link except the rigid part carrying the flange (the hand is
+        mounted on it), of those clear of each other at home with the hand open."""
+        c = self.client
+        mount = self._rigid_group(self.flange)
+        pairs = []
+        for a in self.links:
+            if self._rigid_group(a) == mount:
+                continue
+            for h in [-1, *self.hand.links]:
+                if not pybullet.getClosestPoints(self.body, self.hand.body, 0.0, a, h, physicsClientId=c):
+                    pairs.append((a, h))
+        return pairs
+
+    def self_collision(self, q: np.ndarray | None = None) -> tuple[int, int, str] | None:
+        """The first self-collision at ``q`` (n,) (None: where the arm is), or None when there is none.
+
+        Checks the arm's own links against each other (:attr:`self_pairs`) and the open hand's links
+        against the arm's (:attr:`hand_pairs`); returns ``(arm link, other link, "arm" or "hand")``
+        (PyBullet link indices; -1 is a base).  Teleports the arm when ``q`` is given.
+        """
+        if q is not None:
+            self.set_joints(q)
+        c = self.client
+        for a, b in self.self_pairs:
+            if pybullet.getClosestPoints(self.body, self.body, 0.0, a, b, physicsClientId=c):
+                return a, b, "arm"
+        for a, h in self.hand_pairs:
+            if pybullet.getClosestPoints(self.body, self.hand.body, 0.0, a, h, physicsClientId=c):
+                return a, h, "hand"
+        return None
 
     def obstacles(self) -> list[int]:
         """Bodies the arm and hand must not touch while moving: every body but the arm and its hand
@@ -391,8 +448,10 @@ class Arm:
         """Whether the arm at ``q`` (n,) (and the open hand, if ``hand``) is within ``margin`` (m) of an obstacle.
 
         Teleports the arm (see :meth:`set_joints`).  The base link and the first link (it turns
-        about the vertical axis on the base) may touch the table; the arm's own links are
-        checked against each other (:attr:`self_pairs`).
+        about the vertical axis on the base) may touch the table.  Self-collisions always count,
+        whatever ``hand`` says (:meth:`self_collision`): the arm's non-adjacent links against each
+        other (:attr:`self_pairs`) and the hand's links against the arm's links off the flange's
+        rigid part (:attr:`hand_pairs`); the hand-arm mount filters only the simulated contacts.
         """
         self.set_joints(q)
         c, table = self.client, self.world.table_id
@@ -403,10 +462,7 @@ class Arm:
                 return True
             if hand and pybullet.getClosestPoints(self.hand.body, o, margin, physicsClientId=c):
                 return True
-        for a, b in self.self_pairs:
-            if pybullet.getClosestPoints(self.body, self.body, 0.0, a, b, physicsClientId=c):
-                return True
-        return False
+        return self.self_collision() is not None
 
     # ------------------------------------------------------------ execution
     def follow(self, path: np.ndarray, *, speed: float | None = None, segment_time: float | None = None,

@@ -387,6 +387,45 @@ class World:
         self._roles[body] = role
         return body
 
+    def add_boxes(
+        self,
+        half_extents: np.ndarray,
+        centres: np.ndarray,
+        pos: Sequence[float] = (0.0, 0.0, 0.0),
+        quat_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        *,
+        role: str = "fixture",
+    ) -> int:
+        """Add M boxes as one static body (a compound collision shape, no visual); return its id.
+
+        Args:
+            half_extents: (M, 3) half sides, metres (> 0).
+            centres: (M, 3) box centres in the body's frame.
+            pos, quat_xyzw: the body's frame in the world.
+            role: its role (default ``"fixture"``).
+        """
+        self._check_open()
+        he = np.asarray(half_extents, dtype=np.float64)
+        c = np.asarray(centres, dtype=np.float64)
+        if he.ndim != 2 or he.shape[1] != 3 or he.shape != c.shape or he.shape[0] == 0:
+            raise ValueError(f"half_extents and centres must both be (M, 3) with M >= 1, got {he.shape} and {c.shape}")
+        if not (np.isfinite(he).all() and np.isfinite(c).all()) or np.any(he <= 0):
+            raise ValueError("half_extents must be finite and > 0 and centres finite")
+        if role not in _ROLES:
+            raise ValueError(f"role must be one of {_ROLES}, got {role!r}")
+        p = _vec(pos, 3, "pos")
+        q = _unit_quat(quat_xyzw, "quat_xyzw")
+        col = pybullet.createCollisionShapeArray(
+            [pybullet.GEOM_BOX] * he.shape[0], halfExtents=he.tolist(), collisionFramePositions=c.tolist(),
+            physicsClientId=self.client,
+        )
+        if col < 0:
+            raise ValueError(f"PyBullet could not build a compound shape of {he.shape[0]} boxes")
+        body = int(pybullet.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, basePosition=p.tolist(),
+                                            baseOrientation=q.tolist(), physicsClientId=self.client))
+        self._roles[body] = role
+        return body
+
     def remove_body(self, body_id: int) -> None:
         """Remove a body (object, gripper or fixture) from the simulation."""
         self._check_open()
