@@ -41,13 +41,12 @@ def cloud_cubes_world(points, side):
     world = World()
     arm = Arm(world, UR5Arm(), PandaHand())
     p = np.unique(np.round(points / 0.002) * 0.002, axis=0)
-    body = world.add_boxes(np.full(p.shape, side / 2), p)
-    return world, arm, body
+    return world, arm, world.add_boxes(np.full(p.shape, side / 2), p)
 
 
-def dense_clear(arm, body, path, step=0.01):
+def dense_clear(arm, bodies, path, step=0.01):
     dense = interpolate_joints(torch.tensor(path), step).numpy()
-    return not any(arm.in_collision(q, hand=True, obstacles=[body]) for q in dense)
+    return not any(arm.in_collision(q, hand=True, obstacles=bodies) for q in dense)
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +83,7 @@ def test_an_observed_box_blocks_the_straight_path_and_the_path_avoids_its_voxels
     points = np.concatenate(obs.table_views(**WIDE)[0])
     world, arm, body = cloud_cubes_world(points, 0.01)
     with world:
-        assert arm.in_collision(straight[0] + 0.5 * (straight[1] - straight[0]), obstacles=[body])  # the check bites
+        assert arm.in_collision(straight[0] + 0.5 * (straight[1] - straight[0]), obstacles=body)  # the check bites
         for path in (motion.transit, motion.approach, motion.retreat):
             assert dense_clear(arm, body, path)
 
@@ -181,3 +180,48 @@ def test_a_configuration_folding_the_hand_into_the_arm_is_refused(spec, q_fold):
         assert hit is not None and hit[2] == "hand"  # the arm's own pairs are clear: the hand hits it
         assert not planner.state_valid(np.asarray(q_fold))
         assert arm.in_collision(np.asarray(q_fold), hand=False, obstacles=[])  # no obstacle involved
+
+
+def test_the_arm_seen_by_the_cameras_is_filtered_out_given_its_configuration():
+    with World() as world:
+        arm = Arm(world, UR5Arm(), PandaHand())
+        hand = 0.5 * (arm.flange_pose()[:3, 3] + arm.tcp_pose()[:3, 3])  # the hand at home, as the cameras saw it
+    other = np.array((0.2, 0.1, 0.3))  # an obstacle 0.3 m from the hand
+    seen = [Box(tuple(hand), (0.06, 0.06, 0.06)), Box(tuple(other), (0.04, 0.04, 0.04))]
+    obs = observe(seen, (hand + other) / 2, views=((0.0, -0.7, 0.2), (0.6, -0.3, 0.3)))
+    with pytest.raises(ValueError, match="at home"):
+        MotionPlanner.from_observation(obs, UR5Arm(), PandaHand(), **WIDE)
+    with MotionPlanner.from_observation(obs, UR5Arm(), PandaHand(), q_observed=UR5Arm().home, **WIDE) as planner:
+        cmap = planner.collision_map
+    unfiltered = CollisionMap.from_observation(obs, **WIDE)
+    points = np.concatenate(obs.table_views(**WIDE)[0])
+    on_hand = points[np.abs(points - hand).max(1) < 0.035]
+    on_other = points[np.abs(points - other).max(1) < 0.025]
+    assert len(on_hand) > 100 and len(on_other) > 100
+    assert unfiltered.contains(on_hand).all() and not cmap.contains(on_hand).any()
+    assert cmap.contains(on_other).all()
+
+
+def test_the_simulated_boxes_are_the_map_beyond_pybullets_compound_limits():
+    import pybullet
+
+    rng = np.random.default_rng(1)
+    points = rng.uniform(0.0, 0.5, (3000, 3))
+    cmap = CollisionMap.from_points(points, voxel_size=0.01, padding=0.002)
+    grown = CollisionMap.from_points(points, voxel_size=0.01, padding=0.004)
+    assert cmap.n_boxes > 2048  # more than one body of 128 links x 16 boxes
+    probes = rng.uniform(0.0, 0.5, (400, 3))
+    inside, outside = probes[cmap.contains(probes)], probes[~grown.contains(probes)]
+    assert len(inside) > 20 and len(outside) > 20
+    with World() as world:
+        bodies = cmap.add_to(world)
+        assert len(bodies) == 2
+        ball = pybullet.createCollisionShape(pybullet.GEOM_SPHERE, radius=1e-3, physicsClientId=world.client)
+
+        def hit(x):
+            return any(pybullet.getClosestPoints(bodyA=b, bodyB=-1, distance=0.0, collisionShapeB=ball,
+                                                 collisionShapePositionB=list(x), physicsClientId=world.client)
+                       for b in bodies)
+
+        assert all(hit(x) for x in points[::10]) and all(hit(x) for x in inside)
+        assert not any(hit(x) for x in outside)

@@ -23,9 +23,11 @@ voxel ``voxel_size``, spanning the crop) and every voxel behind a surface or nev
 cluttered or partly seen scenes; grasps whose hand must enter an object's shadow then fail as
 ``"unreachable"``.  The TSDF grid is a cube of side ``max(high - low)``: keep the crop small.
 
-The robot itself must not be in the cloud: the default crop is the 0.3 m workspace (the arms'
-home configurations are outside it and out of the benchmark's views); widen ``low`` / ``high``
-only where the arm is out of the picture or its points were removed.
+The robot itself must not be an obstacle: the default crop is the 0.3 m workspace (the arms'
+home configurations are outside it and out of the benchmark's views).  Where the cameras see the
+arm (a wider crop), pass ``robot=`` an :class:`~bayesgrasp.sim.arm.Arm` set to the configuration
+it had when the views were taken: every voxel within ``robot_clearance`` of its links or its
+hand there is dropped (a self-filter; what stood that close to the robot is dropped with it).
 
 :meth:`CollisionMap.add_to` puts the boxes into a :class:`~bayesgrasp.sim.world.World` as one
 static multi-box body and sets the world's table to the map's plane; the motion planner's
@@ -48,10 +50,11 @@ from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, WORKSPACE_SIZE, as_po
 from bayesgrasp.perception.table import correct_depth
 from bayesgrasp.perception.tsdf import FREE, TSDFVolume
 from bayesgrasp.planning.observation import Observation
+from bayesgrasp.sim.arm import Arm
 from bayesgrasp.sim.gripper import matrix_to_pose
 from bayesgrasp.sim.world import World
 
-__all__ = ["CollisionMap", "DEFAULT_HIGH", "DEFAULT_LOW", "voxel_boxes"]
+__all__ = ["CollisionMap", "DEFAULT_HIGH", "DEFAULT_LOW", "drop_near_robot", "voxel_boxes"]
 
 #: Default crop (workspace frame): the workspace cube from 5 mm above the table up to 0.30 m.
 DEFAULT_LOW: tuple[float, float, float] = (0.0, 0.0, TABLE_HEIGHT + 0.005)
@@ -96,6 +99,31 @@ def voxel_boxes(points: np.ndarray, voxel_size: float, padding: float) -> tuple[
     centres = np.column_stack([(x0 + x1 + 1) * 0.5, yz + 0.5]) * v
     half = np.column_stack([(x1 - x0 + 1) * 0.5 * v, np.full((len(starts), 2), 0.5 * v)]) + padding
     return centres, half
+
+
+def drop_near_robot(points: np.ndarray, T_world_map: np.ndarray, voxel_size: float, robot: Arm,
+                    clearance: float) -> np.ndarray:
+    """The (N, 3) map-frame ``points`` without those whose ``voxel_size`` voxel lies within ``clearance``
+    (m) of the arm's links or its hand, where ``robot`` stands now.  Returns (M, 3), M <= N."""
+    if not isinstance(robot, Arm):
+        raise TypeError(f"robot must be a bayesgrasp.sim.arm.Arm, got {type(robot).__name__}")
+    if not (isinstance(clearance, (int, float)) and math.isfinite(clearance) and clearance >= 0):
+        raise ValueError(f"robot_clearance must be finite and >= 0, got {clearance!r}")
+    p = as_points(points, "points", allow_empty=True).astype(np.float64)
+    v = _positive(voxel_size, "voxel_size")
+    if p.shape[0] == 0:
+        return p
+    idx, inverse = np.unique(np.floor(p / v).astype(np.int64), axis=0, return_inverse=True)
+    centres = (idx + 0.5) * v @ T_world_map[:3, :3].T + T_world_map[:3, 3]
+    _, quat = matrix_to_pose(T_world_map)
+    c = robot.client
+    # The probe shape stays in the robot's world: PyBullet's removeCollisionShape prints a warning.
+    cube = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[0.5 * v] * 3, physicsClientId=c)
+    near = np.array([any(pybullet.getClosestPoints(bodyA=b, bodyB=-1, distance=float(clearance),
+                                                   collisionShapeB=cube, collisionShapePositionB=list(x),
+                                                   collisionShapeOrientationB=list(quat), physicsClientId=c)
+                         for b in (robot.body, robot.hand.body)) for x in centres])
+    return p[~near[inverse.reshape(-1)]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,6 +196,8 @@ class CollisionMap:
         table_height: float = TABLE_HEIGHT,
         unknown: Literal["free", "occupied"] = "free",
         table_seed: int | None = None,
+        robot: Arm | None = None,
+        robot_clearance: float = 0.02,
     ) -> CollisionMap:
         """The observation's points above the table (or also its unseen space), as boxes.
 
@@ -182,6 +212,9 @@ class CollisionMap:
             unknown: ``"free"`` or ``"occupied"`` (fuse a TSDF; unseen and behind-surface space
                 inside the crop is an obstacle).
             table_seed: the table fit's RANSAC seed (None: the fixed default).
+            robot: the arm (in any world) at the configuration the views were taken in: voxels
+                within ``robot_clearance`` (m) of it are dropped (:func:`drop_near_robot`); None:
+                nothing is dropped.
 
         Raises:
             TypeError: ``observation`` is not an Observation.
@@ -216,6 +249,8 @@ class CollisionMap:
             inside = ((c >= lo) & (c <= hi)).all(1) & (c[:, 2] - 0.5 * tsdf.voxel_size > table_height)
             parts.append(c[inside])
         points = np.concatenate(parts) if parts else np.zeros((0, 3))
+        if robot is not None:
+            points = drop_near_robot(points, observation.T_world_workspace, v, robot, robot_clearance)
         return cls.from_points(points, voxel_size=v, padding=padding, T_world_map=observation.T_world_workspace,
                                table_height=table_height, unknown=unknown)
 
@@ -234,11 +269,12 @@ class CollisionMap:
         d = np.abs(q[:, None, :] - self.centres[None]) <= self.half_extents[None]
         return d.all(-1).any(-1)
 
-    def add_to(self, world: World) -> int | None:
-        """Add the boxes to ``world`` as one static body (role ``"fixture"``) and move its table to the map's plane.
+    def add_to(self, world: World) -> list[int]:
+        """Add the boxes to ``world`` as static bodies (role ``"fixture"``, up to 2048 boxes each,
+        :meth:`~bayesgrasp.sim.world.World.add_boxes`) and move its table to the map's plane.
 
         Returns:
-            the body id, or None when there are no boxes (the table alone).
+            the body ids ([] when there are no boxes: the table alone).
         """
         if not isinstance(world, World):
             raise TypeError(f"world must be a bayesgrasp.sim.world.World, got {type(world).__name__}")
@@ -248,6 +284,6 @@ class CollisionMap:
         pos, quat = matrix_to_pose(T_table)
         pybullet.resetBasePositionAndOrientation(world.table_id, list(pos), list(quat), physicsClientId=c)
         if self.n_boxes == 0:
-            return None
+            return []
         pos, quat = matrix_to_pose(self.T_world_map)
         return world.add_boxes(self.half_extents, self.centres, pos, quat, role="fixture")

@@ -213,17 +213,23 @@ class MotionPlanner:
             raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
         world = World()
         try:
-            collision_map.add_to(world)
             loaded = Arm(world, arm, hand)
-            if loaded.in_collision(np.asarray(arm.home), hand=True):
-                raise ValueError(f"{arm.name}: the arm at home is in collision with the observed scene "
-                                 f"({collision_map.n_boxes} boxes); is the arm itself in the cloud? Shrink the crop")
-            planner = cls(loaded, config)
+            return cls._in_world(collision_map, loaded, config)
         except BaseException:
             world.close()
             raise
+
+    @classmethod
+    def _in_world(cls, collision_map: CollisionMap, loaded: Arm, config: MotionConfig | None) -> MotionPlanner:
+        """Add ``collision_map`` to the fresh world of ``loaded`` (at home) and plan there."""
+        collision_map.add_to(loaded.world)
+        if loaded.in_collision(np.asarray(loaded.spec.home), hand=True):
+            raise ValueError(f"{loaded.spec.name}: the arm at home is in collision with the observed scene "
+                             f"({collision_map.n_boxes} boxes); is the arm itself in the cloud? Shrink the crop "
+                             f"or pass q_observed")
+        planner = cls(loaded, config)
         planner.collision_map = collision_map
-        planner._owned_world = world
+        planner._owned_world = loaded.world
         return planner
 
     @classmethod
@@ -240,6 +246,8 @@ class MotionPlanner:
         high: Sequence[float] = DEFAULT_HIGH,
         unknown: str = "free",
         table_seed: int | None = None,
+        q_observed: np.ndarray | None = None,
+        robot_clearance: float = 0.02,
     ) -> MotionPlanner:
         """A planner for a real robot: its collision world built from the observation alone.
 
@@ -256,14 +264,34 @@ class MotionPlanner:
             config: motion settings.
             voxel_size, padding, low, high, unknown, table_seed: see
                 :meth:`CollisionMap.from_observation <bayesgrasp.planning.collision_map.CollisionMap.from_observation>`.
+            q_observed: (n,) the arm's configuration when the views were taken, where the cameras
+                may have seen it: observed voxels within ``robot_clearance`` (m) of the arm and
+                hand there are dropped.  None (default): nothing is dropped (keep the arm out of the crop).
 
         Raises:
             TypeError: wrong argument types.
             ValueError: bad sizes or crop, or the arm at home touches the observed boxes.
         """
-        cmap = CollisionMap.from_observation(observation, voxel_size=voxel_size, padding=padding, low=low,
-                                             high=high, unknown=unknown, table_seed=table_seed)  # type: ignore[arg-type]
-        return cls.from_collision_map(cmap, arm, hand, config)
+        if not isinstance(observation, Observation):
+            raise TypeError(f"observation must be a bayesgrasp.planning.Observation, got {type(observation).__name__}")
+        if not isinstance(arm, ArmSpec):
+            raise TypeError(f"arm must be an ArmSpec (e.g. bayesgrasp.sim.arm.UR5Arm()), got {type(arm).__name__}")
+        if not isinstance(hand, GripperSpec):
+            raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
+        world = World()
+        try:
+            loaded = Arm(world, arm, hand)
+            if q_observed is not None:
+                loaded.set_joints(np.asarray(q_observed, dtype=np.float64))
+            cmap = CollisionMap.from_observation(
+                observation, voxel_size=voxel_size, padding=padding, low=low, high=high,
+                unknown=unknown, table_seed=table_seed,  # type: ignore[arg-type]
+                robot=None if q_observed is None else loaded, robot_clearance=robot_clearance)
+            loaded.home()
+            return cls._in_world(cmap, loaded, config)
+        except BaseException:
+            world.close()
+            raise
 
     def close(self) -> None:
         """Close the world :meth:`from_observation` built (nothing for a planner given an arm)."""

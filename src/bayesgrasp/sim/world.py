@@ -37,6 +37,9 @@ WORKSPACE_SIZE = 0.30
 TABLE_HEIGHT = 0.05
 
 _ROLES = ("object", "gripper", "fixture")
+#: PyBullet's limits: shapes in one compound collision shape, links (base included) in one multibody.
+_COMPOUND_MAX = 16
+_LINKS_MAX = 128
 _RENDERERS = ("tiny", "egl", "auto")
 
 
@@ -395,14 +398,18 @@ class World:
         quat_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
         *,
         role: str = "fixture",
-    ) -> int:
-        """Add M boxes as one static body (a compound collision shape, no visual); return its id.
+    ) -> list[int]:
+        """Add M static boxes (collision only, no visual) in as few bodies as PyBullet allows; return their ids.
+
+        PyBullet holds at most 16 shapes in one compound shape and 128 links in one multibody, so
+        the boxes go 16 to a link and up to 2048 to a body, in the order given (give neighbours
+        next to each other: a link's bounding box is what the broad phase sees).
 
         Args:
             half_extents: (M, 3) half sides, metres (> 0).
-            centres: (M, 3) box centres in the body's frame.
-            pos, quat_xyzw: the body's frame in the world.
-            role: its role (default ``"fixture"``).
+            centres: (M, 3) box centres in the bodies' frame.
+            pos, quat_xyzw: the bodies' frame in the world.
+            role: their role (default ``"fixture"``).
         """
         self._check_open()
         he = np.asarray(half_extents, dtype=np.float64)
@@ -415,16 +422,35 @@ class World:
             raise ValueError(f"role must be one of {_ROLES}, got {role!r}")
         p = _vec(pos, 3, "pos")
         q = _unit_quat(quat_xyzw, "quat_xyzw")
-        col = pybullet.createCollisionShapeArray(
-            [pybullet.GEOM_BOX] * he.shape[0], halfExtents=he.tolist(), collisionFramePositions=c.tolist(),
-            physicsClientId=self.client,
-        )
-        if col < 0:
-            raise ValueError(f"PyBullet could not build a compound shape of {he.shape[0]} boxes")
-        body = int(pybullet.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, basePosition=p.tolist(),
-                                            baseOrientation=q.tolist(), physicsClientId=self.client))
-        self._roles[body] = role
-        return body
+        cl = self.client
+        shapes = []
+        for i in range(0, he.shape[0], _COMPOUND_MAX):
+            k = min(_COMPOUND_MAX, he.shape[0] - i)
+            shape = pybullet.createCollisionShapeArray(
+                [pybullet.GEOM_BOX] * k, halfExtents=he[i:i + k].tolist(),
+                collisionFramePositions=c[i:i + k].tolist(), physicsClientId=cl,
+            )
+            if shape < 0:
+                raise ValueError(f"PyBullet could not build a compound shape of {k} boxes")
+            shapes.append(shape)
+        bodies = []
+        for j in range(0, len(shapes), _LINKS_MAX):
+            base, links = shapes[j], shapes[j + 1:j + _LINKS_MAX]
+            n = len(links)
+            body = int(pybullet.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=base, basePosition=p.tolist(), baseOrientation=q.tolist(),
+                linkMasses=[0.0] * n, linkCollisionShapeIndices=links, linkVisualShapeIndices=[-1] * n,
+                linkPositions=[[0.0, 0.0, 0.0]] * n, linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+                linkInertialFramePositions=[[0.0, 0.0, 0.0]] * n,
+                linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * n, linkParentIndices=[0] * n,
+                linkJointTypes=[pybullet.JOINT_FIXED] * n, linkJointAxis=[[0.0, 0.0, 1.0]] * n,
+                physicsClientId=cl,
+            ))
+            if body < 0:
+                raise ValueError(f"PyBullet could not build a body of {n + 1} compound shapes")
+            self._roles[body] = role
+            bodies.append(body)
+        return bodies
 
     def remove_body(self, body_id: int) -> None:
         """Remove a body (object, gripper or fixture) from the simulation."""
