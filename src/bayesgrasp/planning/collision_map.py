@@ -29,8 +29,9 @@ arm (a wider crop), pass ``robot=`` an :class:`~bayesgrasp.sim.arm.Arm` set to t
 it had when the views were taken: every voxel within ``robot_clearance`` of its links or its
 hand there is dropped (a self-filter; what stood that close to the robot is dropped with it).
 
-:meth:`CollisionMap.add_to` puts the boxes into a :class:`~bayesgrasp.sim.world.World` as one
-static multi-box body and sets the world's table to the map's plane; the motion planner's
+:meth:`CollisionMap.add_to` puts the boxes into a :class:`~bayesgrasp.sim.world.World` as static
+multi-box bodies (:meth:`~bayesgrasp.sim.world.World.add_boxes`: within PyBullet's limits of 16
+shapes a compound and 128 links a body) and sets the world's table to the map's plane; the motion planner's
 :meth:`~bayesgrasp.planning.motion.MotionPlanner.from_observation` does so in a fresh world that
 holds only the arm, its hand and this geometry.
 """
