@@ -88,7 +88,7 @@ def load_default_occupancy() -> nn.Module:
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "36628b8be49cdbf37252e8b682ad8dd2d81f6c205aa583792bb6c4de828e9c99",
-    6: "91abcd8bde8a069f981d8548b7e2cc0f8a8e6ccab107703dfd3d7f6f3fd3ab77",
+    6: "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
 }
 """Checksum of ``grasp{4,6}_default.json`` per DoF: class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
