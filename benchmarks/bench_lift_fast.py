@@ -9,8 +9,9 @@ the agreement count (they are counted in the cost).
 
 Grasps: the antipodal heuristic (:func:`bayesgrasp.benchmark.heuristic.antipodal_grasps`)
 on the noise-free six-view cloud of each scene (one view sees no antipodal pairs) (most succeed), and the same
-grasps jittered twice (position N(0, s ``--jitter`` m) per axis, rotation by a random
-axis-angle of N(0, 0.2 s rad), s = 1 and 2), so failures that need simulation are common too.
+grasps jittered twice (position N(0, ``--jitter`` m) per axis, rotation by a random
+axis-angle of N(0, 0.4 rad)) and pulled back twice by U(1.5, 4) cm along the approach
+(the fingertips catch an edge), so failures that need simulation are common too.
 Scenes: the standard test sets (``vgn_packed_test``, ``vgn_pile_test``), seeds from
 ``--seed-offset``; the constants of :data:`bayesgrasp.sim.lift.FAST_LIFT` were chosen on
 train-set scenes (``--sets vgn_packed_train --seed-offset 0``), never on these.
@@ -21,8 +22,7 @@ variant, disagreements (full success -> fast failure, and the reverse), mean
 steps and milliseconds per simulated trial, and positives labelled per
 CPU-second over all trials compared or decided early (the mix of this grasp set, not of a dataset).
 
-Run:  python benchmarks/bench_lift_fast.py --positives 1000 --negatives 1000 --jitter 0.005 \
-          --variants fast "fast, 2 cm clearance"
+Run:  python benchmarks/bench_lift_fast.py --positives 1000 --negatives 1000 --variants fast
 Tuning run (train scenes, every variant):
       python benchmarks/bench_lift_fast.py --sets vgn_packed_train vgn_pile_train --seed-offset 0 \
           --positives 150 --negatives 150 --grasps-per-scene 8
@@ -85,11 +85,15 @@ def scene_grasps(world: World, seed: int, jitter: float, n_max: int) -> list[np.
     for g in gs:
         T = pose_to_matrix(g.position, g.quat_xyzw)
         out.append(T)
-        for scale in (1.0, 2.0):
+        for _ in range(2):
             Tj = T.copy()
-            Tj[:3, 3] += rng.normal(0.0, scale * jitter, 3)
-            Tj[:3, :3] = _rotvec_matrix(rng.normal(0.0, 0.2 * scale, 3)) @ T[:3, :3]
+            Tj[:3, 3] += rng.normal(0.0, jitter, 3)
+            Tj[:3, :3] = _rotvec_matrix(rng.normal(0.0, 0.4, 3)) @ T[:3, :3]
             out.append(Tj)
+            # Shallow: pulled back along the approach, the fingertips catch an edge (slips are common).
+            Ts = T.copy()
+            Ts[:3, 3] -= rng.uniform(0.015, 0.04) * T[:3, 2]
+            out.append(Ts)
     return out
 
 
@@ -99,8 +103,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed-offset", type=int, default=1000)
     ap.add_argument("--positives", type=int, default=1000)
     ap.add_argument("--negatives", type=int, default=1000)
-    ap.add_argument("--grasps-per-scene", type=int, default=20, help="antipodal grasps per scene (x3 with jitter)")
-    ap.add_argument("--jitter", type=float, default=0.01)
+    ap.add_argument("--grasps-per-scene", type=int, default=20, help="antipodal grasps per scene (x5 with jittered and pulled-back copies)")
+    ap.add_argument("--jitter", type=float, default=0.02)
     ap.add_argument("--max-scenes", type=int, default=2000)
     ap.add_argument("--json", default=None, help="write per-grasp records here")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
