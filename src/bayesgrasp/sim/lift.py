@@ -104,7 +104,7 @@ class LiftConfig:
             the last waypoint, instead of the 25 waypoints from the pre-grasp.
 
     :data:`FAST_LIFT` sets three of these; its label agreement with the full
-    test is measured in ``benchmarks/bench_lift_fast.py`` (docs/BENCHMARKS.md, section 3b).
+    test is measured in ``benchmarks/bench_lift_fast.py`` (docs/BENCHMARKS.md, section 11.1).
     """
 
     pregrasp_distance: float = 0.05
@@ -162,7 +162,7 @@ class LiftConfig:
 #: row), a slip as soon as the fingers close through.  Chosen on train-set scenes
 #: (seeds 0-79: settling alone agreed on 300 of 300 labels, 2 cm clearance on 297,
 #: skipping a free approach on only 266, so it is off); the agreement with
-#: :class:`LiftConfig` () on test-set scenes is in docs/BENCHMARKS.md, section 3b.
+#: :class:`LiftConfig` () on test-set scenes is in docs/BENCHMARKS.md, section 11.1.
 FAST_LIFT = LiftConfig(close_settle_steps=8, success_clearance=0.04, early_slip=True)
 
 
