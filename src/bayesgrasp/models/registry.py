@@ -33,11 +33,14 @@ CHECKPOINTABLE: Mapping[str, str] = MappingProxyType(
         "ConvOccupancyNetwork": "bayesgrasp.perception.occupancy:ConvOccupancyNetwork",
         "GraspModel": "bayesgrasp.planning.posterior:GraspModel",
         "GraspRatioEstimator": "bayesgrasp.nre.grasp_estimators:GraspRatioEstimator",
+        "ImageRatio": "bayesgrasp.nre.multifinger:ImageRatio",
         "IdentityEmbedding": "bayesgrasp.nre.embeddings:IdentityEmbedding",
         "ProductEmbedding": "bayesgrasp.nre.embeddings:ProductEmbedding",
         "QuaternionToMatrix": "bayesgrasp.nre.embeddings:QuaternionToMatrix",
         "RatioEnsemble": "bayesgrasp.nre.ensembles:RatioEnsemble",
         "RatioEstimator": "bayesgrasp.nre.estimators:RatioEstimator",
+        "StateRatio": "bayesgrasp.nre.multifinger:StateRatio",
+        "SuccessRatio": "bayesgrasp.nre.multifinger:SuccessRatio",
         "UNetSegmenter": "bayesgrasp.perception.unet_segmenter:UNetSegmenter",
     }
 )

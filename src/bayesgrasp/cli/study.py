@@ -1,0 +1,94 @@
+"""``bayesgrasp study``: the seed's single-object studies, one command each.
+
+``bayesgrasp study ch7 --out DIR [--budget tiny|reduced|full]`` generates the
+data, trains the factorised ratio, evaluates every row of the seed's Ch. 7
+Table 1 on seen and unseen objects, and writes ``DIR/table.md``,
+``DIR/results.json`` and ``DIR/table1.png``.  It resumes: run it again and the
+kept stages are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "study",
+        help="regenerate the seed's single-object studies (ch7: multi-fingered grasping)",
+        description="Regenerate a study of the seed end to end: data, training, evaluation, table and figure. "
+        "Resumable: each stage's output is kept in --out and skipped when present and valid.",
+    )
+    studies = p.add_subparsers(dest="study", metavar="STUDY")
+    c = studies.add_parser(
+        "ch7",
+        help="Ch. 7: three-finger hand, depth image, factorised ratio, Table 1",
+        description="Ch. 7: single object on a table, one depth image, the three-finger hand with grasp "
+        "types basic/wide/pinch; r(S | h) r(i | S=1, h); MAP by Riemannian CG per grasp type.",
+    )
+    c.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
+    c.add_argument("--budget", choices=("tiny", "reduced", "full"), default="reduced",
+                   help="reduced (default: under an hour on one core), full (the seed's 1,000 attempts per row, "
+                   "about 45 CPU-hours), tiny (a smoke test; its numbers mean nothing)")
+    c.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    c.add_argument("--eval-scenes", type=int, default=None,
+                   help="override the evaluation scenes per set (= attempts per row)")
+    c.add_argument("--stages", default="data,train,eval,report",
+                   help="comma-separated stages to run (default all: data,train,eval,report)")
+    c.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    c.set_defaults(func=run_ch7_cli)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_ch7_cli(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+    from tqdm import tqdm
+
+    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.experiments.ch7 import STAGES, budget_config, run_ch7
+
+    out = output_dir(args.out)
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    bad = [s for s in stages if s not in STAGES]
+    if bad or not stages:
+        raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
+    overrides = {"seed": args.seed}
+    if args.eval_scenes is not None:
+        if args.eval_scenes < 1:
+            raise ValueError(f"--eval-scenes must be >= 1, got {args.eval_scenes}")
+        overrides.update(eval_scenes_seen=args.eval_scenes, eval_scenes_unseen=args.eval_scenes)
+    cfg = budget_config(args.budget, **overrides)
+    torch.set_num_threads(args.threads)
+    print(f"study ch7, budget {cfg.budget}: {cfg.train_scenes} training scenes x {cfg.grasps_per_scene} prior "
+          f"grasps ({cfg.objects_seen}); {cfg.eval_scenes_seen} seen ({cfg.objects_seen}) and "
+          f"{cfg.eval_scenes_unseen} unseen ({cfg.objects_unseen}) evaluation scenes, one attempt per row "
+          f"each; seed {cfg.seed}; out {out}")
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, n: int, total: int) -> None:
+        if stage not in bars:
+            for b in bars.values():
+                b.refresh()
+            bars[stage] = tqdm(total=total, desc=stage, unit="scene" if stage.startswith(("data", "eval")) else "it",
+                               leave=True)
+        bars[stage].update(n)
+
+    t0 = time.perf_counter()
+    results = run_ch7(cfg, out, stages=stages, progress=progress)
+    for b in bars.values():
+        b.close()
+    if "report" in stages:
+        from bayesgrasp.viz.study import plot_ch7_table
+
+        plot_ch7_table(results["rows"], out / "table1.png")
+        print()
+        print((out / "table.md").read_text())
+        cpu = results["cpu_s"]
+        print(f"CPU seconds per stage (all runs into this folder): {cpu}; this run {time.perf_counter() - t0:.0f} s wall")
+        print(f"wrote {out / 'table.md'}, {out / 'results.json'} and {out / 'table1.png'}")
+    return 0

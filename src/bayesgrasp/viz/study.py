@@ -1,0 +1,48 @@
+"""Figures of the single-object studies: Table 1 of Ch. 7 as bars with 95 % intervals beside the seed."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from bayesgrasp.experiments.ch7.strategies import STRATEGIES
+
+__all__ = ["plot_ch7_table"]
+
+
+def plot_ch7_table(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """Bar chart of every Table-1 row: ours on seen and unseen objects (95 % Wilson intervals, n in
+    the legend) and the seed's numbers as markers.  ``rows``: ``results.json``'s ``rows``. Returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    by = {(r["strategy"], r["set"]): r for r in rows}
+    keys = [s.key for s in STRATEGIES]
+    x = np.arange(len(keys))
+    fig, ax = plt.subplots(figsize=(9, 4), dpi=120)
+    for off, set_name, color in ((-0.2, "seen", "tab:blue"), (0.2, "unseen", "tab:orange")):
+        vals = [by[(k, set_name)]["rate"] if (k, set_name) in by else np.nan for k in keys]
+        lo = [v - by[(k, set_name)]["ci"][0] if (k, set_name) in by else 0 for k, v in zip(keys, vals)]
+        hi = [by[(k, set_name)]["ci"][1] - v if (k, set_name) in by else 0 for k, v in zip(keys, vals)]
+        ns = sorted({by[(k, set_name)]["n"] for k in keys if (k, set_name) in by})
+        label = f"ours, {set_name} objects (n = {', '.join(map(str, ns)) or '-'})"
+        ax.bar(x + off, vals, 0.38, yerr=[lo, hi], color=color, alpha=0.8, capsize=2, label=label)
+    seen = [s.thesis_seen if s.thesis_seen is not None else np.nan for s in STRATEGIES]
+    unseen = [s.thesis_unseen if s.thesis_unseen is not None else np.nan for s in STRATEGIES]
+    ax.plot(x - 0.2, seen, "k_", ms=18, mew=2, label="seed, seen (Table 1)")
+    ax.plot(x + 0.2, unseen, "r_", ms=18, mew=2, label="seed, unseen")
+    ax.set_xticks(x)
+    ax.set_xticklabels([s.key for s in STRATEGIES], rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("grasp success, %")
+    ax.set_ylim(0, 100)
+    ax.set_title("Ch. 7 Table 1: three-finger hand, single object, depth image")
+    ax.legend(fontsize=7, loc="upper left", frameon=False)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
