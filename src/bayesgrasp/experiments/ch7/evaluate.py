@@ -7,7 +7,7 @@ the same scene and observation (a paired comparison) with the generator
 test (the world restored between attempts).  Each attempt is one JSON line of
 ``<folder>/<set>.jsonl`` (``set``, ``scene_seed``, ``object``, ``strategy``,
 ``attempt_seed``, ``h``, ``grasp_type``, ``value``, ``label``, ``reason``,
-``plan_s``), written as soon as a scene is done; a resumed run skips the scenes
+``plan_s``: the scene's planning time shared equally by its strategies, which are optimised in one batch), written as soon as a scene is done; a resumed run skips the scenes
 whose lines are all there.
 """
 
@@ -28,7 +28,7 @@ from bayesgrasp.experiments.ch7.config import Ch7Config
 from bayesgrasp.experiments.ch7.data import EVAL_OFFSETS, scene_seed
 from bayesgrasp.experiments.ch7.prior import pose_prior
 from bayesgrasp.experiments.ch7.scene import lift_hand, open_scene
-from bayesgrasp.experiments.ch7.strategies import STRATEGIES, Ch7Models, Strategy, plan_hand
+from bayesgrasp.experiments.ch7.strategies import STRATEGIES, Ch7Models, Strategy, plan_hands
 from bayesgrasp.nre.multifinger import GRASP_TYPES, preprocess_depth
 
 __all__ = ["evaluate_scene", "evaluate_set", "read_attempts"]
@@ -47,13 +47,13 @@ def evaluate_scene(cfg: Ch7Config, models: Ch7Models, set_name: str, index: int,
         with open_scene(seed, objects, cfg.camera_scale) as scene:
             image = preprocess_depth(torch.as_tensor(scene.depth))
             state = torch.as_tensor(scene.state)
-            for s in strategies:
-                row = [x.key for x in STRATEGIES].index(s.key)
-                attempt_seed = derive_seed(seed, 100 + row)
-                t0 = time.perf_counter()
-                plan = plan_hand(s, prior, models, image=image, state=state, n_prior=cfg.n_prior,
-                                 cg_steps=cfg.cg_steps, generator=attempt_seed)
-                plan_s = time.perf_counter() - t0
+            rows = [[x.key for x in STRATEGIES].index(s.key) for s in strategies]
+            seeds = [derive_seed(seed, 100 + row) for row in rows]
+            t0 = time.perf_counter()
+            plans = plan_hands(list(strategies), prior, models, image=image, state=state, n_prior=cfg.n_prior,
+                               cg_steps=cfg.cg_steps, generators=seeds)
+            plan_s = (time.perf_counter() - t0) / max(1, len(plans))
+            for s, attempt_seed, plan in zip(strategies, seeds, plans):
                 h = plan.h.detach().to(torch.float64).numpy()
                 label, reason = lift_hand(scene, h)
                 out.append({"set": set_name, "scene_seed": seed, "object": scene.object_name, "strategy": s.key,
