@@ -136,7 +136,7 @@ def test_cg_per_grasp_type_improves_the_objective_and_batching_changes_nothing()
 
 
 def _without_timing(text):
-    return [{k: v for k, v in json.loads(line).items() if k != "plan_s"} for line in text.splitlines()]
+    return [{k: v for k, v in json.loads(line).items() if k not in ("plan_s", "scene_cpu_s")} for line in text.splitlines()]
 
 
 def _micro(**kw):

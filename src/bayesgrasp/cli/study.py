@@ -88,7 +88,9 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
         plot_ch7_table(results["rows"], out / "table1.png")
         print()
         print((out / "table.md").read_text())
-        cpu = results["cpu_s"]
-        print(f"CPU seconds per stage (all runs into this folder): {cpu}; this run {time.perf_counter() - t0:.0f} s wall")
+        cost = results["cost"]
+        print(f"CPU seconds (the whole study, kept work included): data {cost['data']['cpu_s']}, train "
+              f"{cost['train_cpu_s']}, eval {cost['eval_cpu_s']} ({cost['eval_scenes']} scenes); this run "
+              f"{time.perf_counter() - t0:.0f} s wall")
         print(f"wrote {out / 'table.md'}, {out / 'results.json'} and {out / 'table1.png'}")
     return 0

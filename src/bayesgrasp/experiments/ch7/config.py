@@ -43,11 +43,11 @@ class Ch7Config:
 
     budget: str = "reduced"
     seed: int = 0
-    train_scenes: int = 160
+    train_scenes: int = 400
     grasps_per_scene: int = 100
     val_fraction: float = 0.1
-    eval_scenes_seen: int = 200
-    eval_scenes_unseen: int = 200
+    eval_scenes_seen: int = 300
+    eval_scenes_unseen: int = 300
     objects_seen: str = "vgn_packed_train"
     objects_unseen: str = "vgn_packed_test"
     box_low: tuple[float, float, float] = (0.10, 0.10, 0.10)

@@ -12,13 +12,14 @@ Shard arrays (S scenes, G grasps): ``scene_seed (S,) int64``, ``object_name (S,)
 ``grasp_scene (G,) int64`` (row in the shard), ``grasp_seed (G,) int64`` (the
 generator seed its scene's grasps came from), ``grasp_index (G,) int64``,
 ``h (G, 8) float32`` (x, quat_xyzw, grasp-type index), ``label (G,) bool``,
-``reason (G,) str``.
+``reason (G,) str``; ``cost_s (2,)``: the CPU and wall seconds the shard took.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,14 +31,14 @@ from bayesgrasp.experiments.ch7.prior import pose_prior, sample_hands
 from bayesgrasp.experiments.ch7.scene import open_scene, lift_hand
 
 __all__ = ["TRAIN_OFFSET", "EVAL_OFFSETS", "scene_seed", "generate_shard", "shard_ranges", "generate_data",
-           "load_data", "shard_path"]
+           "load_data", "data_cost", "shard_path"]
 
 #: Scene-seed offsets: training scenes, then the evaluation sets (disjoint seeds).
 TRAIN_OFFSET = 0
 EVAL_OFFSETS = {"seen": 1_000_000, "unseen": 2_000_000}
 _STREAM_GRASPS = 4
 _KEYS = ("scene_seed", "object_name", "depth", "state", "skipped", "grasp_scene", "grasp_seed", "grasp_index",
-         "h", "label", "reason")
+         "h", "label", "reason", "cost_s")
 
 
 def scene_seed(cfg: Ch7Config, offset: int, i: int) -> int:
@@ -150,9 +151,23 @@ def generate_data(cfg: Ch7Config, folder: str | os.PathLike[str],
             if progress is not None:
                 progress(stop - first)
             continue
-        _write_npz(path, generate_shard(cfg, first, stop, progress))
+        t_cpu, t_wall = time.process_time(), time.perf_counter()
+        arrays = generate_shard(cfg, first, stop, progress)
+        arrays["cost_s"] = np.asarray([time.process_time() - t_cpu, time.perf_counter() - t_wall])
+        _write_npz(path, arrays)
         made += 1
     return made
+
+
+def data_cost(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, float]:
+    """CPU and wall seconds the shards of ``folder`` took to generate (summed), and their counts."""
+    cpu = wall = 0.0
+    n = 0
+    for first, stop in shard_ranges(cfg):
+        arrays = _read_shard(shard_path(Path(folder), first, stop), cfg, first, stop)
+        if arrays is not None:
+            cpu, wall, n = cpu + float(arrays["cost_s"][0]), wall + float(arrays["cost_s"][1]), n + 1
+    return {"cpu_s": round(cpu, 1), "wall_s": round(wall, 1), "shards": n}
 
 
 def load_data(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -172,6 +187,7 @@ def load_data(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, np.nd
     offset = 0
     for p in parts:
         p = dict(p)
+        p.pop("cost_s")
         p["grasp_scene"] = p["grasp_scene"] + offset
         offset += len(p["scene_seed"])
         for k, v in p.items():

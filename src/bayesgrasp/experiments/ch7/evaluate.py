@@ -7,7 +7,8 @@ the same scene and observation (a paired comparison) with the generator
 test (the world restored between attempts).  Each attempt is one JSON line of
 ``<folder>/<set>.jsonl`` (``set``, ``scene_seed``, ``object``, ``strategy``,
 ``attempt_seed``, ``h``, ``grasp_type``, ``value``, ``label``, ``reason``,
-``plan_s``: the scene's planning time shared equally by its strategies, which are optimised in one batch), written as soon as a scene is done; a resumed run skips the scenes
+``plan_s``: the scene's planning time shared equally by its strategies, which are optimised in one batch;
+``scene_cpu_s``: the CPU seconds of the whole scene, the same on each of its lines), written as soon as a scene is done; a resumed run skips the scenes
 whose lines are all there.
 """
 
@@ -43,6 +44,7 @@ def evaluate_scene(cfg: Ch7Config, models: Ch7Models, set_name: str, index: int,
     seed = scene_seed(cfg, EVAL_OFFSETS[set_name], index)
     prior = pose_prior(cfg.box_low, cfg.box_high, cfg.kappa)
     out: list[dict[str, Any]] = []
+    t_cpu = time.process_time()
     try:
         with open_scene(seed, objects, cfg.camera_scale) as scene:
             image = preprocess_depth(torch.as_tensor(scene.depth))
@@ -62,6 +64,9 @@ def evaluate_scene(cfg: Ch7Config, models: Ch7Models, set_name: str, index: int,
                             "label": bool(label), "reason": reason, "plan_s": round(plan_s, 4)})
     except EmptySceneError:
         return [{"set": set_name, "scene_seed": seed, "strategy": None, "skipped": "nothing_placed"}]
+    cpu = round(time.process_time() - t_cpu, 3)
+    for r in out:
+        r["scene_cpu_s"] = cpu
     return out
 
 

@@ -14,8 +14,10 @@ Stages and what each keeps in ``out``:
 
 ``out/config.json`` records the settings; a folder made with other settings
 that decide data, models or attempts is refused (only the evaluation scene
-counts may grow, so a run can be extended).  CPU seconds spent in each stage
-(``time.process_time``) add up across resumed runs in ``out/timings.json``.
+counts may grow, so a run can be extended).  Costs: each data shard records
+its CPU and wall seconds, each evaluated scene its CPU seconds, and the train
+stage's CPU seconds are kept in ``out/timings.json``; ``results.json``'s
+``cost`` sums them (kept work included, so a resumed run reports the whole study).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 import torch
 
 from bayesgrasp.experiments.ch7.config import Ch7Config
-from bayesgrasp.experiments.ch7.data import generate_data, load_data
+from bayesgrasp.experiments.ch7.data import data_cost, generate_data, load_data
 from bayesgrasp.experiments.ch7.evaluate import evaluate_set
 from bayesgrasp.experiments.ch7.report import markdown_table, summarise
 from bayesgrasp.experiments.ch7.strategies import Ch7Models
@@ -142,9 +144,12 @@ def run_ch7(cfg: Ch7Config, out: str | os.PathLike[str], *, stages: tuple[str, .
             wanted = {scene_seed(cfg, EVAL_OFFSETS[set_name], i) for i in range(n)}
             attempts += [a for a in read_attempts(out / "eval" / f"{set_name}.jsonl") if a["scene_seed"] in wanted]
         summaries = summarise(attempts)
+        by_scene = {(a["set"], a["scene_seed"]): a.get("scene_cpu_s", 0.0) for a in attempts}
+        cost = {"data": data_cost(cfg, out / "data"), "train_cpu_s": timer.data.get("train"),
+                "eval_cpu_s": round(sum(by_scene.values()), 1), "eval_scenes": len(by_scene)}
         training = json.loads((out / "models" / "training.json").read_text()) if (out / "models" / "training.json").is_file() else {}
         results = {"config": cfg.to_dict(), "rows": summaries, "training": training,
-                   "cpu_s": timer.data, "skipped_scenes": [a["scene_seed"] for a in attempts if a.get("skipped")]}
+                   "cost": cost, "skipped_scenes": [a["scene_seed"] for a in attempts if a.get("skipped")]}
         _write_json(out / "results.json", results)
         (out / "table.md").write_text(markdown_table(summaries))
         if progress is not None:
