@@ -35,6 +35,7 @@ CHECKPOINTABLE: Mapping[str, str] = MappingProxyType(
         "GraspRatioEstimator": "bayesgrasp.nre.grasp_estimators:GraspRatioEstimator",
         "ImageRatio": "bayesgrasp.nre.multifinger:ImageRatio",
         "IdentityEmbedding": "bayesgrasp.nre.embeddings:IdentityEmbedding",
+        "MultiFingerModel": "bayesgrasp.planning.multifinger:MultiFingerModel",
         "ProductEmbedding": "bayesgrasp.nre.embeddings:ProductEmbedding",
         "QuaternionToMatrix": "bayesgrasp.nre.embeddings:QuaternionToMatrix",
         "RatioEnsemble": "bayesgrasp.nre.ensembles:RatioEnsemble",

@@ -369,6 +369,11 @@ def plan(
 ) -> GraspPlan:
     """Plan grasps for one observation with a trained :class:`GraspModel`.
 
+    A three-finger :class:`~bayesgrasp.planning.multifinger.MultiFingerModel` (the seed's Ch. 7,
+    ``bayesgrasp.models.load_default_three_finger_model()``) is planned by
+    :func:`~bayesgrasp.planning.multifinger.plan_multifinger` instead (options ``n_prior``,
+    ``cg_steps``), which returns a :class:`~bayesgrasp.planning.multifinger.HandPlan`.
+
     Args:
         observation: depth view(s) + K + T_world_camera, or an (N, 3) point
             cloud in the workspace frame.
@@ -387,6 +392,10 @@ def plan(
             ``"no_points"``, ``"no_occupancy"``); catch it to report the empty case.
         TypeError, ValueError: a malformed observation or point cloud.
     """
+    from bayesgrasp.planning.multifinger import MultiFingerModel, plan_multifinger
+
+    if isinstance(model, MultiFingerModel):
+        return plan_multifinger(observation, model, generator=generator, **options)
     if isinstance(observation, (np.ndarray, torch.Tensor)):
         observation = check_point_cloud(observation)
     elif not isinstance(observation, Observation):

@@ -28,11 +28,8 @@ from dataclasses import dataclass
 import torch
 
 from bayesgrasp.distributions import ProductDistribution
-from bayesgrasp.experiments.ch7.prior import PriorSupport, join_hand, sample_hands
-from bayesgrasp.geometry.manifolds import Euclidean, Product, Sphere
-from bayesgrasp.inference.map import find_map
-from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.nre.multifinger import GRASP_TYPES, ImageRatio, StateRatio, SuccessRatio
+from bayesgrasp.planning.multifinger import HandObjective, optimise_hands, sample_hands
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = ["Strategy", "STRATEGIES", "STRATEGY_KEYS", "Ch7Models", "plan_hand", "plan_hands", "Plan"]
@@ -111,49 +108,6 @@ def _log_ratio(strategy: Strategy, models: Ch7Models, image: torch.Tensor | None
     return lambda h: sum(p(h) for p in parts)
 
 
-class _BatchedObjective:
-    """All strategies' objectives on one batch: theta (N, 9) = (x, q, type, strategy row) -> (N,).
-
-    The last two coordinates select the grasp type and the strategy of each row; they
-    enter through ``detach`` and ``round``, so their gradient is 0 and an optimiser on
-    R^3 x S^3 x R x R never moves them: every start keeps its type and strategy.
-    """
-
-    def __init__(self, strategies: Sequence[Strategy], prior: ProductDistribution, models: Ch7Models,
-                 image: torch.Tensor | None, state: torch.Tensor | None) -> None:
-        self.prior = prior
-        self.support = PriorSupport(prior)
-        use = {f for s in strategies for f in s.factors}
-        self.fns = {}
-        for f in use:
-            one = Strategy(f, f, "", (f,), False, True, None, None)
-            self.fns[f] = _log_ratio(one, models, image, state)
-        self.mask = torch.tensor([[float(f in s.factors) for f in sorted(use)] for s in strategies]).reshape(
-            len(strategies), len(use))
-        self.names = sorted(use)
-        self.use_prior = torch.tensor([s.use_prior for s in strategies])
-
-    def log_prob(self, theta: torch.Tensor) -> torch.Tensor:
-        """The "prior" part: log p(x, q) (MAP rows) or the support's 0 / -inf (MLE rows)."""
-        xq, row = theta[..., :7], theta[..., 8].detach().round().long()
-        lp = self.prior.log_prob(xq)
-        sup = torch.where(torch.isfinite(lp), torch.zeros_like(lp), lp)
-        return torch.where(self.use_prior[row], lp, sup)
-
-    def sample(self, sample_shape, generator):  # pragma: no cover - starts are passed explicitly
-        raise TypeError("pass the starts to find_map explicitly")
-
-    def log_ratio(self, theta: torch.Tensor) -> torch.Tensor:
-        h = torch.cat([theta[..., :7], theta[..., 7:8].detach().round()], dim=-1)
-        row = theta[..., 8].detach().round().long()
-        total = torch.zeros(theta.shape[:-1], dtype=theta.dtype)
-        for j, f in enumerate(self.names):
-            m = self.mask[row, j].to(theta.dtype)
-            if bool((m > 0).any()):
-                total = total + m * self.fns[f](h).to(theta.dtype)
-        return total
-
-
 def plan_hands(strategies: Sequence[Strategy], prior: ProductDistribution, models: Ch7Models, *,
                image: torch.Tensor | None = None, state: torch.Tensor | None = None,
                n_prior: int = 1000, cg_steps: int = 20, generators: Sequence[SeedLike]) -> list[Plan]:
@@ -161,12 +115,12 @@ def plan_hands(strategies: Sequence[Strategy], prior: ProductDistribution, model
 
     Per strategy s (its own generator ``generators[s]``) and grasp type g: ``n_prior`` prior
     samples of (x, q), the best under s's objective with type g starts ``cg_steps`` steps of
-    Riemannian CG (:func:`~bayesgrasp.inference.map.find_map`, every start independent, so
-    batching changes nothing); the type with the highest final objective wins.
+    Riemannian CG (:func:`~bayesgrasp.planning.multifinger.optimise_hands`: every start is
+    independent, so batching changes nothing); the type with the highest final objective wins.
 
     Args:
         strategies: rows of :data:`STRATEGIES`.
-        prior: p(x, q) (:func:`~bayesgrasp.experiments.ch7.prior.pose_prior`).
+        prior: p(x, q) (:func:`~bayesgrasp.planning.multifinger.pose_prior`).
         models: the trained factors the strategies name.
         image: the preprocessed depth image (H, W) (image rows).
         state: the true state z (17,) (state rows).
@@ -178,39 +132,18 @@ def plan_hands(strategies: Sequence[Strategy], prior: ProductDistribution, model
     """
     if len(generators) != len(strategies):
         raise ValueError(f"need one generator per strategy: {len(strategies)} strategies, {len(generators)} generators")
-    n_types = len(GRASP_TYPES)
-    opt = [i for i, s in enumerate(strategies) if s.optimise]
     plans: dict[int, Plan] = {}
-    starts = []
+    opt, objectives, gens = [], [], []
     for i, s in enumerate(strategies):
-        g = torch_generator(generators[i])
         if not s.optimise:
-            h = sample_hands(prior, 1, g)[0]
-            plans[i] = Plan(h, float(prior.log_prob(h[:7])), [float("nan")] * n_types)
+            h = sample_hands(prior, 1, torch_generator(generators[i]))[0]
+            plans[i] = Plan(h, float(prior.log_prob(h[:7])), [float("nan")] * len(GRASP_TYPES))
             continue
-        starts.append(prior.sample((int(n_prior),), generator=g))
-    if opt:
-        objective = _BatchedObjective([strategies[i] for i in opt], prior, models, image, state)
-        manifold = Product([Euclidean(3), Sphere(3), Euclidean(2)])
-        post = Posterior(objective, objective.log_ratio, manifold, validate=False)
-        init = []
-        with torch.no_grad():
-            for j, xq in enumerate(starts):
-                for t in range(n_types):
-                    tag = torch.tensor([float(t), float(j)]).expand(len(xq), 2)
-                    cand = torch.cat([xq, tag], dim=-1)
-                    init.append(cand[torch.argmax(post.log_prob(cand))])
-        res = find_map(post, torch.stack(init), method="cg", steps=cg_steps)
-        # res.points are sorted by value; start_index gives each one's start row.
-        final = torch.empty_like(res.points)
-        values = torch.empty_like(res.values)
-        final[res.start_index] = res.points
-        values[res.start_index] = res.values
-        for j, i in enumerate(opt):
-            v = values[j * n_types:(j + 1) * n_types]
-            t = int(torch.argmax(v))
-            point = final[j * n_types + t]
-            plans[i] = Plan(join_hand(point[:7].detach(), t), float(v[t]), [float(a) for a in v])
+        opt.append(i)
+        objectives.append(HandObjective(_log_ratio(s, models, image, state), s.use_prior))
+        gens.append(generators[i])
+    for i, o in zip(opt, optimise_hands(objectives, prior, n_prior=n_prior, cg_steps=cg_steps, generators=gens)):
+        plans[i] = Plan(o.h, o.value, o.type_values)
     return [plans[i] for i in range(len(strategies))]
 
 
