@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--stages", default="data,train,eval,report",
                    help="comma-separated stages to run (default all: data,train,eval,report)")
     c.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    c.add_argument("--ship", type=Path, default=None, metavar="STEM",
+                   help="also write the trained three-finger planner (MultiFingerModel) as STEM.pt + STEM.json, "
+                   "usable with bayesgrasp.planning.plan()")
     c.set_defaults(func=run_ch7_cli)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -51,6 +54,10 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
     from bayesgrasp.experiments.ch7 import STAGES, budget_config, run_ch7
 
     out = output_dir(args.out)
+    if args.ship is not None:
+        from bayesgrasp.cli._common import output_stem
+
+        output_stem(args.ship, "--ship")
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
@@ -93,4 +100,8 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
               f"{cost['train_cpu_s']}, eval {cost['eval_cpu_s']} ({cost['eval_scenes']} scenes); this run "
               f"{time.perf_counter() - t0:.0f} s wall")
         print(f"wrote {out / 'table.md'}, {out / 'results.json'} and {out / 'table1.png'}")
+    if args.ship is not None:
+        from bayesgrasp.experiments.ch7 import export_planner
+
+        print(f"wrote the three-finger planner {export_planner(cfg, out, args.ship)}")
     return 0

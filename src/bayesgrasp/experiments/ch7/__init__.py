@@ -8,6 +8,6 @@ Modules: :mod:`.config` (settings, budgets), :mod:`.prior` (p(h)), :mod:`.scene`
 """
 
 from bayesgrasp.experiments.ch7.config import BUDGETS, Ch7Config, budget_config
-from bayesgrasp.experiments.ch7.pipeline import STAGES, load_models, run_ch7
+from bayesgrasp.experiments.ch7.pipeline import STAGES, export_planner, load_models, run_ch7
 
-__all__ = ["BUDGETS", "Ch7Config", "budget_config", "STAGES", "load_models", "run_ch7"]
+__all__ = ["BUDGETS", "Ch7Config", "budget_config", "STAGES", "export_planner", "load_models", "run_ch7"]

@@ -40,7 +40,7 @@ from bayesgrasp.experiments.ch7.strategies import Ch7Models
 from bayesgrasp.experiments.ch7.training import split_scenes, train_factor, train_success
 from bayesgrasp.models import checkpoint
 
-__all__ = ["STAGES", "run_ch7", "load_models", "Progress"]
+__all__ = ["STAGES", "run_ch7", "load_models", "export_planner", "Progress"]
 
 STAGES = ("data", "train", "eval", "report")
 #: progress(stage, increment, total): called as work units of a stage finish (kept ones too).
@@ -186,3 +186,29 @@ def _train(cfg: Ch7Config, out: Path, progress: Progress | None) -> Ch7Models:
         checkpoint.save(net, out / "models" / name)
     _write_json(out / "models" / "training.json", info)
     return Ch7Models(**models)
+
+
+def export_planner(cfg: Ch7Config, out: str | os.PathLike[str], stem: str | os.PathLike[str]) -> Path:
+    """Write the three-finger planner of the study in ``out`` as one checkpoint ``stem`` (.pt/.json).
+
+    The :class:`~bayesgrasp.planning.multifinger.MultiFingerModel` holds the trained success
+    classifier and image factor, the prior (box, kappa) and the training camera (the benchmark
+    camera scaled by ``cfg.camera_scale``, the side view), with the seed's planning defaults
+    (1000 prior samples, 20 CG steps).
+
+    Raises:
+        ValueError: ``out`` holds no trained models.
+    """
+    from bayesgrasp.planning.multifinger import MultiFingerModel
+    from bayesgrasp.sim.camera import CameraIntrinsics, side_view
+
+    models = load_models(out)
+    if models is None:
+        raise ValueError(f"no trained models in {Path(out) / 'models'}: run the study's train stage first")
+    K = CameraIntrinsics.benchmark().scaled(cfg.camera_scale)
+    planner = MultiFingerModel(models.success, models.image, list(cfg.box_low), list(cfg.box_high), cfg.kappa,
+                               K.K.tolist(), np.asarray(side_view()).tolist(), n_prior=cfg.n_prior,
+                               cg_steps=cfg.cg_steps)
+    planner.eval()
+    checkpoint.save(planner, stem)
+    return Path(str(stem) + ".json")
