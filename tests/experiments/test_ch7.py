@@ -184,6 +184,19 @@ def test_pipeline_resumes_skipping_finished_stages_and_writes_the_table(tmp_path
     # Another study's settings are refused, not mixed in.
     with pytest.raises(ValueError, match="grasps_per_scene"):
         run_ch7(_micro(grasps_per_scene=5), out, stages=("report",))
+    # The trained factors become one planner checkpoint that plan() takes with an Observation.
+    from bayesgrasp.experiments.ch7 import export_planner
+    from bayesgrasp.planning import Observation, plan
+    from bayesgrasp.planning.multifinger import MultiFingerModel
+    from bayesgrasp.sim.camera import CameraIntrinsics, side_view
+
+    export_planner(cfg, out, tmp_path / "planner")
+    planner = checkpoint.load(tmp_path / "planner")
+    assert isinstance(planner, MultiFingerModel) and (planner.n_prior, planner.cg_steps) == (cfg.n_prior, cfg.cg_steps)
+    with np.load(shards[0]) as z:
+        obs = Observation(z["depth"][0], CameraIntrinsics.benchmark().scaled(cfg.camera_scale).K, side_view())
+    hp = plan(obs, planner, generator=0, n_prior=20, cg_steps=2)
+    assert hp.grasps[0].h.shape == (8,)
     # More evaluation scenes extend the study.
     run_ch7(_micro(eval_scenes_seen=2), out, stages=("eval",))
     assert len((out / "eval" / "seen.jsonl").read_text().splitlines()) == 2 * len(STRATEGIES)
