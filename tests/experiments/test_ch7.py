@@ -200,6 +200,11 @@ def test_pipeline_resumes_skipping_finished_stages_and_writes_the_table(tmp_path
     # More evaluation scenes extend the study.
     run_ch7(_micro(eval_scenes_seen=2), out, stages=("eval",))
     assert len((out / "eval" / "seen.jsonl").read_text().splitlines()) == 2 * len(STRATEGIES)
+    # Retrained models: the old attempts are set aside, not mixed with the new ones.
+    checkpoint.save(_models(seed=7).success, out / "models" / "success")
+    run_ch7(cfg, out, stages=("eval",))
+    assert len((out / "eval" / "stale-0" / "seen.jsonl").read_text().splitlines()) == 2 * len(STRATEGIES)
+    assert len((out / "eval" / "seen.jsonl").read_text().splitlines()) == len(STRATEGIES)
 
 
 def test_budgets_and_bad_config():

@@ -87,8 +87,9 @@ def preprocess_depth(depth: torch.Tensor, depth_range: tuple[float, float] = DEP
     return torch.where(valid, scaled, torch.zeros_like(scaled))
 
 
-def _init_(modules: Sequence[nn.Module], seed: SeedLike) -> None:
-    """Draw weights and biases uniform(+-1/sqrt(fan_in)) from ``seed`` (PyTorch's default law)."""
+def _init_(modules: Sequence[nn.Module], seed: SeedLike, gain: float = 1.0) -> None:
+    """Draw weights and biases uniform(+-gain/sqrt(fan_in)) from ``seed`` (gain 1: PyTorch's default law;
+    sqrt(6): He's, which keeps a deep conv stack's activations from shrinking to nothing)."""
     g = torch_generator(seed)
     with torch.no_grad():
         for m in modules:
@@ -97,7 +98,7 @@ def _init_(modules: Sequence[nn.Module], seed: SeedLike) -> None:
                     p.copy_(torch.randn(p.shape, generator=g, dtype=p.dtype))
                     continue
                 fan_in = m.weight.shape[1] * (m.weight[0, 0].numel() if m.weight.dim() > 2 else 1)
-                bound = 1.0 / math.sqrt(fan_in)
+                bound = (gain if name == "weight" else 1.0) / math.sqrt(fan_in)
                 p.copy_((2.0 * torch.rand(p.shape, generator=g, dtype=p.dtype) - 1.0) * bound)
 
 
@@ -268,7 +269,7 @@ class ImageRatio(_ObservationRatio):
         for _ in range(4):
             h, w = (h + 1) // 2, (w + 1) // 2
         self.fc = nn.utils.skip_init(nn.Linear, c_in * h * w, int(embed_dim))
-        _init_([m for m in self.conv if isinstance(m, nn.Conv2d)] + [self.fc], g)
+        _init_([m for m in self.conv if isinstance(m, nn.Conv2d)] + [self.fc], g, gain=math.sqrt(6.0))
         self._build_head(int(embed_dim), hidden, g)
 
     def embed_x(self, x: torch.Tensor) -> torch.Tensor:
@@ -279,7 +280,8 @@ class ImageRatio(_ObservationRatio):
                              f"{self.image_shape[1]}), got {tuple(x.shape)}")
         check_finite(x, "x")
         batch = x.shape[:-2]
-        flat = x.reshape(-1, 1, *self.image_shape).to(self.fc.weight.dtype)
+        # Centred input (missing pixels 0 -> -0.5, the scene's depths -0.05 .. 0.5).
+        flat = x.reshape(-1, 1, *self.image_shape).to(self.fc.weight.dtype) - 0.5
         e = torch.nn.functional.silu(self.fc(self.conv(flat).flatten(1)))
         return e.reshape(*batch, -1)
 

@@ -8,7 +8,8 @@ Stages and what each keeps in ``out``:
 2. ``train``: ``models/success``, ``models/image``, ``models/state`` (checkpoints,
    sha256-verified on load) and ``models/training.json``; kept when all load.
 3. ``eval``: ``eval/seen.jsonl``, ``eval/unseen.jsonl``, one line per attempt; a
-   scene whose attempts are all there is kept.
+   scene whose attempts are all there is kept.  ``eval/models.json`` ties them to the
+   models' checksums: after retraining, older attempts move to ``eval/stale-<n>/``.
 4. ``report``: ``results.json`` (config, per-row summaries, CPU time per stage)
    and ``table.md``, rewritten from the kept attempts (cheap).
 
@@ -129,6 +130,7 @@ def run_ch7(cfg: Ch7Config, out: str | os.PathLike[str], *, stages: tuple[str, .
     if "eval" in stages:
         if models is None:
             raise ValueError(f"no trained models in {out / 'models'}: run the train stage first")
+        _bind_eval_to_models(out)
         t0 = time.process_time()
         for set_name, n in (("seen", cfg.eval_scenes_seen), ("unseen", cfg.eval_scenes_unseen)):
             evaluate_set(cfg, models, set_name, n, out / "eval", progress=tick(f"eval {set_name}", n))
@@ -155,6 +157,32 @@ def run_ch7(cfg: Ch7Config, out: str | os.PathLike[str], *, stages: tuple[str, .
         if progress is not None:
             progress("report", 1, 1)
     return results
+
+
+def _model_checksums(out: Path) -> dict[str, str]:
+    return {n: checkpoint.read_metadata(out / "models" / n)["checksum"] for n in _MODEL_NAMES}
+
+
+def _bind_eval_to_models(out: Path) -> None:
+    """Keep evaluation attempts only for the models that made them: ``eval/models.json`` records the
+    models' checksums; attempts made with other models are moved to ``eval/stale-<n>/`` (kept, unused)."""
+    folder = out / "eval"
+    folder.mkdir(parents=True, exist_ok=True)
+    now = _model_checksums(out)
+    path = folder / "models.json"
+    if path.is_file() and json.loads(path.read_text()) != now:
+        n = 0
+        while (folder / f"stale-{n}").exists():
+            n += 1
+        stale = folder / f"stale-{n}"
+        stale.mkdir()
+        for f in folder.glob("*.jsonl"):
+            os.replace(f, stale / f.name)
+        os.replace(path, stale / "models.json")
+    elif not path.is_file() and any(folder.glob("*.jsonl")):
+        raise ValueError(f"{folder} holds attempts but no models.json: they cannot be tied to the models in "
+                         f"{out / 'models'}; move them away")
+    _write_json(path, now)
 
 
 def _train(cfg: Ch7Config, out: Path, progress: Progress | None) -> Ch7Models:

@@ -170,6 +170,8 @@ def train_factor(kind: str, data: dict[str, np.ndarray], train: np.ndarray, val:
         val_loader = list(_Shuffled((torch.as_tensor(data["h"][va]),
                                      factor_inputs(kind, data, data["grasp_scene"][va])), 4 * batch,
                                     torch_generator(0)))
-    hist = fit(NRELoss(model), loader, val_loader, epochs=epochs, lr=1e-3, weight_decay=1e-4,
+    # No weight decay: with Adam, an L2 term on a plateau (log r ~ 0 while the CNN finds the object)
+    # becomes unit-size steps towards 0 that erase the weights before the signal arrives.
+    hist = fit(NRELoss(model), loader, val_loader, epochs=epochs, lr=1e-3, weight_decay=0.0,
                progress=progress)
     return model, hist, {"n_train": int(len(tr)), "n_val": int(len(va))}
