@@ -38,11 +38,15 @@ __all__ = [
     "DEFAULT_OCCUPANCY_CHECKSUM",
     "DEFAULT_OCCUPANCY_SHA256",
     "DEFAULT_OCCUPANCY_STEM",
+    "DEFAULT_THREE_FINGER_CHECKSUM",
+    "DEFAULT_THREE_FINGER_SHA256",
+    "DEFAULT_THREE_FINGER_STEM",
     "MODELS_DIR",
     "SHIPPED_CHECKSUMS",
     "default_grasp_stem",
     "load_default_grasp_model",
     "load_default_occupancy",
+    "load_default_three_finger_model",
     "load_grasp_model",
     "pinned_checksum",
 ]
@@ -98,6 +102,7 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp4_default": DEFAULT_GRASP_CHECKSUM[4],
     "grasp6_default": DEFAULT_GRASP_CHECKSUM[6],
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
+    "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
@@ -226,4 +231,32 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     if int(model.dof) != dof:
         hint = f"; pass {dof_option} {model.dof}" if dof_option else ""
         raise ValueError(f"{option} {stem} is a {model.dof}-DoF grasp model, {dof}-DoF needed{hint}")
+    return model.eval()
+
+
+DEFAULT_THREE_FINGER_STEM: Path = MODELS_DIR / "three_finger_default"
+"""Stem of the shipped three-finger planner (the seed's Ch. 7; ``models/README.md`` has the command)."""
+DEFAULT_THREE_FINGER_SHA256: str = "71dbc585fca5c7fae37e52f168c835c100cc6a2ba7ca909fe458329d6d17ab32"
+"""sha256 of ``three_finger_default.pt``."""
+DEFAULT_THREE_FINGER_CHECKSUM: str = SHIPPED_CHECKSUMS["three_finger_default"]
+"""Checksum of ``three_finger_default.json``."""
+
+
+def load_default_three_finger_model() -> nn.Module:
+    """The shipped :class:`~bayesgrasp.planning.multifinger.MultiFingerModel`, checksum-verified, eval mode.
+
+    Plan with it through ``bayesgrasp.planning.plan(observation, model, generator=...)``: one depth
+    view from its training camera (``model.K``, ``model.T_world_camera``: the benchmark camera at
+    80x60, or a multiple of it, from the side view).
+
+    Raises:
+        bayesgrasp.models.checkpoint.CheckpointError: the weights or the JSON differ from the pins.
+    """
+    from bayesgrasp.models.checkpoint import CheckpointError, load
+
+    stem = DEFAULT_THREE_FINGER_STEM
+    _verify_shipped(stem, DEFAULT_THREE_FINGER_SHA256, DEFAULT_THREE_FINGER_CHECKSUM)
+    model = load(stem)
+    if not _instance_of(model, "MultiFingerModel"):
+        raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a MultiFingerModel")
     return model.eval()
