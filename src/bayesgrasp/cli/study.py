@@ -29,8 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
     c.add_argument("--budget", choices=("tiny", "reduced", "full"), default="reduced",
-                   help="reduced (default: under an hour on one core), full (the seed's 1,000 attempts per row, "
-                   "about 45 CPU-hours), tiny (a smoke test; its numbers mean nothing)")
+                   help="reduced (default: about 32 CPU-minutes on one core), full (the seed's 1,000 attempts per "
+                   "row, about 8 CPU-hours, estimated), tiny (a smoke test; its numbers mean nothing)")
     c.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     c.add_argument("--eval-scenes", type=int, default=None,
                    help="override the evaluation scenes per set (= attempts per row)")

@@ -131,8 +131,9 @@ def budget_config(budget: str, **overrides: Any) -> Ch7Config:
 
     - ``tiny``: seconds to a minute; a smoke test of the whole pipeline whose numbers mean nothing.
     - ``reduced``: under an hour on one core of this machine (see docs/BENCHMARKS.md section 10).
-    - ``full``: the seed's 1,000 attempts per row and a training set ~60x larger
-      (about 45 CPU-hours, measured per-grasp costs x counts; see docs/BENCHMARKS.md).
+    - ``full``: the seed's 1,000 attempts per row and a training set 25x larger: about 8 CPU-hours
+      (the reduced run's measured 2.5 CPU s per training scene and 1.4 per evaluation scene times the
+      counts, plus ~0.3 h of training; an estimate, not run; see docs/BENCHMARKS.md section 10).
     """
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
