@@ -80,7 +80,7 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
     def progress(stage: str, n: int, total: int) -> None:
         if stage not in bars:
             for b in bars.values():
-                b.refresh()
+                b.close()  # one bar at a time: stages run in order
             bars[stage] = tqdm(total=total, desc=stage, unit="scene" if stage.startswith(("data", "eval")) else "it",
                                leave=True)
         bars[stage].update(n)
