@@ -38,7 +38,6 @@ from torch.distributions import Distribution
 
 from bayesgrasp.distributions import ProductDistribution, UniformBox, seed_ch7_orientation_prior
 from bayesgrasp.geometry.manifolds import R3S3, Euclidean, Product, Sphere
-from bayesgrasp.geometry.rotations import quat_xyzw_angle
 from bayesgrasp.geometry.transforms import quat_xyzw_to_matrix_np
 from bayesgrasp.inference.map import find_map
 from bayesgrasp.inference.posterior import Posterior

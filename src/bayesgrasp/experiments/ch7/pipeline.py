@@ -31,7 +31,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from bayesgrasp.experiments.ch7.config import Ch7Config
 from bayesgrasp.experiments.ch7.data import data_cost, generate_data, load_data

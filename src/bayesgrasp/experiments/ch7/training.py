@@ -14,7 +14,7 @@ validation loss.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -99,7 +99,8 @@ def successes(data: dict[str, np.ndarray], scenes: np.ndarray) -> np.ndarray:
     return np.nonzero(in_set & data["label"])[0]
 
 
-def train_success(data: dict[str, np.ndarray], train: np.ndarray, val: np.ndarray, *, low, high,
+def train_success(data: dict[str, np.ndarray], train: np.ndarray, val: np.ndarray, *, low: Sequence[float],
+                  high: Sequence[float],
                   steps: int, batch: int, seed: SeedLike,
                   progress: Callable[[int, float, float], None] | None = None) -> tuple[SuccessRatio, TrainingHistory]:
     """The grasp-only success classifier on every grasp of the ``train`` scenes.
@@ -139,7 +140,8 @@ def factor_inputs(kind: str, data: dict[str, np.ndarray], scene_rows: np.ndarray
     raise ValueError(f"kind must be 'image' or 'state', got {kind!r}")
 
 
-def train_factor(kind: str, data: dict[str, np.ndarray], train: np.ndarray, val: np.ndarray, *, low, high,
+def train_factor(kind: str, data: dict[str, np.ndarray], train: np.ndarray, val: np.ndarray, *,
+                 low: Sequence[float], high: Sequence[float],
                  epochs: int, batch: int, seed: SeedLike,
                  progress: Callable[[int, float, float], None] | None = None,
                  ) -> tuple[ImageRatio | StateRatio, TrainingHistory, dict[str, Any]]:
