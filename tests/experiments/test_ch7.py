@@ -57,6 +57,8 @@ def test_wilson_interval_and_table():
                      "grasp_types": {"pinch": 10}, "plan_s": pytest.approx(0.1)}]
     table = markdown_table(rows)
     assert "70.0 [39.7, 89.2] (n=10)" in table and "| 71 / 75 |" in table and table.count("\n") == 2 + len(STRATEGIES)
+    # Every row has the header's 5 cells (bars inside labels are escaped).
+    assert all(line.replace("\\|", "").count("|") == 6 for line in table.splitlines())
 
 
 def _synthetic_data(n_scenes=6, per_scene=40, seed=0):

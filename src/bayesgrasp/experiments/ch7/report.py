@@ -60,6 +60,7 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
     for s in STRATEGIES:
         thesis = "-" if s.thesis_seen is None else (
             f"{s.thesis_seen:g}" + ("" if s.thesis_unseen is None else f" / {s.thesis_unseen:g}"))
-        lines.append(f"| {s.group} | `{s.key}`: {s.label} | {_cell(by.get((s.key, 'seen')))} | "
+        label = s.label.replace("|", "\\|")  # a bar inside a cell would split it
+        lines.append(f"| {s.group} | `{s.key}`: {label} | {_cell(by.get((s.key, 'seen')))} | "
                      f"{_cell(by.get((s.key, 'unseen')))} | {thesis} |")
     return "\n".join(lines) + "\n"
