@@ -7,6 +7,7 @@ key (so the pinned checksums hold) and the posterior returns the raw estimate it
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +118,27 @@ def test_scene_probability_is_the_prior_mean_of_the_calibrated_grasp_probabiliti
     post.calibrator = None
     raw = post.estimate_success_rate(samples=h)
     assert abs(raw.prior_mean - est.prior_mean) > 1e-3  # the calibrator moved both together
+
+
+@pytest.mark.parametrize("labelled", [True, False])
+def test_ensemble_spread_is_the_members_calibrated_probabilities(labelled):
+    # Each member's p(S = 1 | h, obs) is formed like the ensemble's (same success rate, same
+    # calibrator); plan() reports their standard deviation beside the ensemble's number.
+    cal = temperature(2.5, -1.0)
+    model = tiny_model(cal, labelled=labelled)
+    post = GraspPosterior.from_model(model, cloud(), rng=0)
+    h = post.prior.sample((32,), generator=4)
+    members = post.member_success_probabilities(h, 0.2)
+    assert members.shape == (2, 32) and bool(((members >= 0) & (members <= 1)).all())
+    for k, m in enumerate(model.ratio.members):
+        single = GraspModel(model.occupancy, m, 4, n_points=256, labelled=labelled,
+                            success_rate=None if labelled else 0.05, calibrator=cal)
+        one = GraspPosterior.from_model(single, cloud(), rng=0)
+        assert one.member_success_probabilities(h, 0.2) is None  # a single ratio has no spread
+        torch.testing.assert_close(members[k], one.success_probability(h, 0.2), rtol=1e-5, atol=1e-7)
+    result = plan(cloud(), model, generator=0, **OPTIONS)
+    hs = torch.stack([g.h for g in result.grasps])
+    want = result.posterior.member_success_probabilities(hs, result.success_rate.success_rate).std(dim=0, unbiased=False)
+    got = torch.tensor([g.success_probability_spread for g in result.grasps], dtype=want.dtype)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    assert bool((got >= 0).all())

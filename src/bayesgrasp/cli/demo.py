@@ -169,7 +169,8 @@ def run_demo(
 
     Returns:
         The dict written to ``out/result.json`` (JSON types only): ``success``,
-        ``outcome``, ``reason``, ``timing`` (planning stages, s), ``p_success``,
+        ``outcome``, ``reason``, ``timing`` (planning stages, s), ``p_success`` (and its ensemble
+        spread ``p_success_spread``),
         ``pose`` (world frame: ``position``, ``quat_xyzw``, ``T_world_grasp``),
         seeds, model provenance and ``files`` (paths written).
 
@@ -304,7 +305,7 @@ def run_demo(
         "object": touched,
         "timing": {k: float(v) for k, v in result_plan.timing.items()},
         "execute_s": execute_s,
-        **_grasp_fields(best, result_plan.success_rate.success_rate),
+        **_grasp_fields(best, result_plan.success_rate.prior_mean),
         **({} if arm_info is None else {"arm": arm_info}),
         "model": provenance,
         "renderer": frame.renderer,
@@ -320,10 +321,12 @@ def _grasp_fields(best: Any, p_scene: float) -> dict[str, Any]:
     import torch
 
     if best is None:
-        return {"p_success": None, "p_success_scene": _finite_or_none(p_scene), "log_posterior": None,
+        return {"p_success": None, "p_success_spread": None, "p_success_scene": _finite_or_none(p_scene),
+                "log_posterior": None,
                 "log_ratio": None, "width": None, "pose": None, "h": None}
     return {
         "p_success": _finite_or_none(best.success_probability),
+        "p_success_spread": _finite_or_none(getattr(best, "success_probability_spread", float("nan"))),
         "p_success_scene": _finite_or_none(p_scene),
         "log_posterior": _finite_or_none(best.log_posterior),
         "log_ratio": _finite_or_none(best.log_ratio),
@@ -451,7 +454,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"outcome: {'SUCCESS' if r['success'] else 'FAILURE'} ({r['reason']}"
           f"{', object ' + r['object'] if r['object'] else ''})")
     print(f"planning time: {timing['total']:.2f} s ({stages}); execution {r['execute_s']:.2f} s")
-    print(f"estimated p(S=1 | h, obs) = {p}")
+    spread = r.get("p_success_spread")
+    scene = r.get("p_success_scene")
+    print(f"estimated p(S=1 | h, obs) = {p}"
+          + ("" if spread is None else f" (+- {spread:.3f} over the ensemble's members)")
+          + ("" if scene is None else f"; the scene's p(S=1 | obs) = {scene:.3f}"))
     if r["pose"] is not None:
         pos, q = r["pose"]["position"], r["pose"]["quat_xyzw"]
         print(f"grasp (world frame): position ({pos[0]:.4f}, {pos[1]:.4f}, {pos[2]:.4f}) m, "

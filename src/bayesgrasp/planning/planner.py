@@ -130,6 +130,9 @@ class PlannedGrasp:
         log_ratio: log r(S = 1 | h, obs).
         log_prior: log p(h | o = 1, P) (unnormalised when the prior is).
         success_probability: estimated p(S = 1 | h, obs).
+        success_probability_spread: standard deviation of that probability over the ensemble's
+            members (each formed and calibrated the same way): the model's uncertainty about
+            it; NaN for a single ratio.
     """
 
     h: torch.Tensor
@@ -141,6 +144,7 @@ class PlannedGrasp:
     log_ratio: float
     log_prior: float
     success_probability: float
+    success_probability_spread: float = float("nan")
 
 
 @dataclass
@@ -334,6 +338,9 @@ def plan_posterior(
         log_p = posterior.log_prior(pts)
     p_succ = posterior.success_probability(pts, success.success_rate) if math.isfinite(success.success_rate) \
         else torch.full((len(keep),), float("nan"))
+    members = posterior.member_success_probabilities(pts, success.success_rate) \
+        if math.isfinite(success.success_rate) else None
+    spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
     T_ws = grasp_pose_workspace(pts).numpy()
     grasps = []
     for i, idx in enumerate(keep):
@@ -348,6 +355,7 @@ def plan_posterior(
             log_ratio=float(log_r[i]),
             log_prior=float(log_p[i]),
             success_probability=float(p_succ[i]),
+            success_probability_spread=float(spread[i]),
         ))
 
     samples = hmc_result = None

@@ -288,6 +288,8 @@ class GraspPosterior:
         self.points = points
         self.planes: Any | None = None  # the encoded observation, when built from a model
         self.calibrator: Calibrator | None = None  # applied by success_probability (the model's, if any)
+        #: ``(h (*, D), S) -> (K, *)`` per-member log r of an ensemble (None: a single ratio).
+        self.member_log_ratio_fn: Callable[[torch.Tensor, float], torch.Tensor] | None = None
         self.posterior = Posterior(prior, lambda h: log_ratio_fn(h, 1.0), manifold, chunk_size=chunk_size)
 
     # ------------------------------------------------------------------ build
@@ -355,6 +357,13 @@ class GraspPosterior:
         )
         post.planes = planes
         post.calibrator = model.calibrator
+        if callable(getattr(ratio, "member_log_r_embedded", None)) and len(getattr(ratio, "members", [])) > 1:
+
+            def member_log_ratio_fn(h: torch.Tensor, success: float) -> torch.Tensor:
+                theta = LabelledNRELoss.join(h.to(dtype), float(success)) if labelled else h.to(dtype)
+                return ratio.member_log_r_embedded(theta, x_emb).to(h.dtype)
+
+            post.member_log_ratio_fn = member_log_ratio_fn
         return post
 
     # ---------------------------------------------------------------- density
@@ -428,6 +437,25 @@ class GraspPosterior:
             if not self.labelled:
                 return self._calibrated((r1 * success_rate).clamp(max=1.0))
             r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
+        return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
+
+    def member_success_probabilities(self, h: torch.Tensor, success_rate: float) -> torch.Tensor | None:
+        """Each ensemble member's p(S = 1 | h, obs), formed and calibrated like the ensemble's: (K, *).
+
+        None for a single ratio.  Their spread (e.g. the standard deviation over K) is the
+        ensemble's uncertainty about a grasp's probability; the ensemble's own number is not
+        their mean (it combines the members' ratios first).
+        """
+        if self.member_log_ratio_fn is None:
+            return None
+        if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
+            raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
+        self.manifold.check_point(h, "h")
+        with torch.no_grad():
+            r1 = torch.exp(self.member_log_ratio_fn(h, 1.0).to(torch.float64))
+            if not self.labelled:
+                return self._calibrated((r1 * success_rate).clamp(max=1.0))
+            r0 = torch.exp(self.member_log_ratio_fn(h, 0.0).to(torch.float64))
         return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
 
     def _calibrated(self, p: torch.Tensor) -> torch.Tensor:
