@@ -1,6 +1,6 @@
 """A GraspModel may carry a fitted calibrator in its checkpoint: plan() reports calibrated p(S = 1 | h, obs).
 
-Without one (the shipped 4-DoF model) nothing changes: the config has no ``calibrator``
+Without one (a model of your own) nothing changes: the config has no ``calibrator``
 key (so the pinned checksums hold) and the posterior returns the raw estimate itself.
 """
 
@@ -72,12 +72,12 @@ def test_without_a_calibrator_nothing_changes():
     h = post.prior.sample((16,), generator=1)
     p = torch.rand(16, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     assert post._calibrated(p) is p
-    # the shipped 4-DoF model carries none; the 6-DoF one an isotonic map fitted on held-out
-    # simulated grasps (models/README.md), under its pinned checksum
-    meta = checkpoint.read_metadata(MODELS / "grasp4_default")
-    assert meta["class"] == "GraspModel" and "calibrator" not in meta["config"]
-    meta = checkpoint.read_metadata(MODELS / "grasp6_default")
-    assert meta["config"]["calibrator"]["kind"] == "isotonic" and meta["config"]["calibrator"]["n_fit"] >= 500
+    # the shipped models carry an isotonic map each, fitted on held-out simulated grasps
+    # (models/README.md), under their pinned checksums
+    for name in ("grasp4_default", "grasp6_default"):
+        meta = checkpoint.read_metadata(MODELS / name)
+        assert meta["class"] == "GraspModel"
+        assert meta["config"]["calibrator"]["kind"] == "isotonic" and meta["config"]["calibrator"]["n_fit"] >= 500
     # and a model given one reports g(raw) at the same h
     post.calibrator = IsotonicCalibrator().fit(np.linspace(0, 1, 40), np.arange(40) >= 20)
     rate = 0.3

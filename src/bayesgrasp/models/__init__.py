@@ -91,7 +91,7 @@ def load_default_occupancy() -> nn.Module:
 
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
-    4: "36628b8be49cdbf37252e8b682ad8dd2d81f6c205aa583792bb6c4de828e9c99",
+    4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
     6: "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
 }
 """Checksum of ``grasp{4,6}_default.json`` per DoF: class, config (``max_opening``,
