@@ -23,7 +23,8 @@ steps and milliseconds per simulated trial, and positives labelled per
 CPU-second over all trials compared or decided early (the mix of this grasp set, not of a dataset).
 
 Run:  python benchmarks/bench_lift_fast.py --positives 1000 --negatives 1000 --variants fast
-Tuning run (train scenes, every variant):
+Tuning run (train scenes, every variant; a fourth one, skipping a free approach, was measured in
+the tuning run of docs/BENCHMARKS.md 11.1 and then removed from the lift test):
       python benchmarks/bench_lift_fast.py --sets vgn_packed_train vgn_pile_train --seed-offset 0 \
           --positives 150 --negatives 150 --grasps-per-scene 8
 """
@@ -60,7 +61,6 @@ VARIANTS = {
     "settle only": LiftConfig(close_settle_steps=FAST_LIFT.close_settle_steps),
     "clear 2 cm + slip only": LiftConfig(success_clearance=0.02, early_slip=True),
     "clear 1 cm + slip only": LiftConfig(success_clearance=0.01, early_slip=True),
-    "skip free approach only": LiftConfig(skip_free_approach=True),
 }
 
 

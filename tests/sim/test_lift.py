@@ -403,16 +403,6 @@ def test_fast_lift_success_needs_the_object_clear_of_the_table(tmp_path: Path) -
         assert fast.n_steps < full.n_steps
 
 
-def test_fast_lift_still_aborts_on_contact_on_the_approach(panda_box) -> None:
-    from bayesgrasp.sim.lift import FAST_LIFT
-
-    world, hand, box = panda_box
-    # A finger lands on the box's top face: decided by the queries, identical in both tests.
-    T = top_down(CENTRE[0], CENTRE[1] + 0.04, PANDA_Z)
-    full, fast = (lift_test(world, hand, T, config=c) for c in (LiftConfig(), FAST_LIFT))
-    assert full.reason == fast.reason == "contact_on_approach"
-
-
 def test_fast_lift_parameters_are_checked() -> None:
     with pytest.raises(ValueError, match="success_clearance"):
         LiftConfig(success_clearance=0.5)
@@ -420,5 +410,3 @@ def test_fast_lift_parameters_are_checked() -> None:
         LiftConfig(close_settle_steps=-1)
     with pytest.raises(ValueError, match="success_hold_waypoints"):
         LiftConfig(success_hold_waypoints=0)
-    with pytest.raises(ValueError, match="approach_stop"):
-        LiftConfig(approach_stop=0.06)

@@ -83,11 +83,8 @@ def posterior_config(cfg: dict, stem: str, prior_weight: float, n_candidates: in
         from importlib import resources
 
         stem = str(resources.files("bayesgrasp.models") / f"grasp{cfg['dof']}_default")
-    out = round_config(cfg, stem, int(cfg["dof"]), prior_weight=prior_weight, n_candidates=n_candidates)
-    for comp in out["proposal"]["components"]:
-        if comp["type"] == "posterior":
-            comp["n_normalizer"] = int(n_normalizer)
-    return out
+    return round_config(cfg, stem, int(cfg["dof"]), prior_weight=prior_weight, n_candidates=n_candidates,
+                        n_normalizer=n_normalizer)
 
 
 def run(args: argparse.Namespace) -> int:

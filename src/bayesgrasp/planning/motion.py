@@ -207,10 +207,7 @@ class MotionPlanner:
         """
         if not isinstance(collision_map, CollisionMap):
             raise TypeError(f"collision_map must be a CollisionMap, got {type(collision_map).__name__}")
-        if not isinstance(arm, ArmSpec):
-            raise TypeError(f"arm must be an ArmSpec (e.g. bayesgrasp.sim.arm.UR5Arm()), got {type(arm).__name__}")
-        if not isinstance(hand, GripperSpec):
-            raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
+        _check_specs(arm, hand)
         world = World()
         try:
             loaded = Arm(world, arm, hand)
@@ -274,10 +271,7 @@ class MotionPlanner:
         """
         if not isinstance(observation, Observation):
             raise TypeError(f"observation must be a bayesgrasp.planning.Observation, got {type(observation).__name__}")
-        if not isinstance(arm, ArmSpec):
-            raise TypeError(f"arm must be an ArmSpec (e.g. bayesgrasp.sim.arm.UR5Arm()), got {type(arm).__name__}")
-        if not isinstance(hand, GripperSpec):
-            raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
+        _check_specs(arm, hand)
         world = World()
         try:
             loaded = Arm(world, arm, hand)
@@ -479,6 +473,13 @@ class MotionPlanner:
         if np.abs(out[0] - q_from).max() > 1e-9 or np.abs(out[-1] - q_to).max() > 1e-6:
             return None
         return out
+
+
+def _check_specs(arm: object, hand: object) -> None:
+    if not isinstance(arm, ArmSpec):
+        raise TypeError(f"arm must be an ArmSpec (e.g. bayesgrasp.sim.arm.UR5Arm()), got {type(arm).__name__}")
+    if not isinstance(hand, GripperSpec):
+        raise TypeError(f"hand must be a GripperSpec (e.g. PandaHand()), got {type(hand).__name__}")
 
 
 def first_reachable(

@@ -430,14 +430,7 @@ class GraspPosterior:
         """p(S = 1 | h, obs) given p(S = 1 | obs) = ``success_rate``: (*, D) -> (*,) in [0, 1].
 
         Mapped through :attr:`calibrator` when there is one (a model's stored calibrator)."""
-        if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
-            raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
-        with torch.no_grad():
-            r1 = torch.exp(self.log_ratio(h, 1.0).to(torch.float64))
-            if not self.labelled:
-                return self._calibrated((r1 * success_rate).clamp(max=1.0))
-            r0 = torch.exp(self.log_ratio(h, 0.0).to(torch.float64))
-        return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
+        return self._probability(self.log_ratio, h, success_rate)
 
     def member_success_probabilities(self, h: torch.Tensor, success_rate: float) -> torch.Tensor | None:
         """Each ensemble member's p(S = 1 | h, obs), formed and calibrated like the ensemble's: (K, *).
@@ -448,14 +441,19 @@ class GraspPosterior:
         """
         if self.member_log_ratio_fn is None:
             return None
+        self.manifold.check_point(h, "h")
+        return self._probability(self.member_log_ratio_fn, h, success_rate)
+
+    def _probability(self, log_ratio: Callable[[torch.Tensor, float], torch.Tensor], h: torch.Tensor,
+                     success_rate: float) -> torch.Tensor:
+        """The calibrated p(S = 1 | h, obs) from a log-ratio function ``(h, S) -> (..., *)``."""
         if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
             raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
-        self.manifold.check_point(h, "h")
         with torch.no_grad():
-            r1 = torch.exp(self.member_log_ratio_fn(h, 1.0).to(torch.float64))
+            r1 = torch.exp(log_ratio(h, 1.0).to(torch.float64))
             if not self.labelled:
                 return self._calibrated((r1 * success_rate).clamp(max=1.0))
-            r0 = torch.exp(self.member_log_ratio_fn(h, 0.0).to(torch.float64))
+            r0 = torch.exp(log_ratio(h, 0.0).to(torch.float64))
         return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
 
     def _calibrated(self, p: torch.Tensor) -> torch.Tensor:

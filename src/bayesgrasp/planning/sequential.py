@@ -35,7 +35,8 @@ __all__ = ["component_rates", "round_config"]
 
 
 def round_config(base: Mapping[str, Any], model_stem: str | Path, dof: int, *, prior_weight: float = 0.5,
-                 n_candidates: int = 8192, name: str | None = None) -> dict[str, Any]:
+                 n_candidates: int = 8192, n_normalizer: int | None = None,
+                 name: str | None = None) -> dict[str, Any]:
     """``base`` with its proposal replaced by ``prior_weight p_0 + (1 - prior_weight) posterior(model)``.
 
     Args:
@@ -44,6 +45,7 @@ def round_config(base: Mapping[str, Any], model_stem: str | Path, dof: int, *, p
         dof: the model's DoF.
         prior_weight: weight of the occupancy prior component, in (0, 1).
         n_candidates: SIR pool of the posterior component.
+        n_normalizer: prior draws estimating its normaliser (None: the proposal's default).
     """
     if not 0.0 < prior_weight < 1.0:
         raise ValueError(f"prior_weight must be in (0, 1), got {prior_weight!r}")
@@ -59,7 +61,8 @@ def round_config(base: Mapping[str, Any], model_stem: str | Path, dof: int, *, p
         "components": [
             {"type": "occupancy_prior", "dof": dof},
             {"type": "posterior", "model": str(Path(model_stem).resolve()), "dof": dof,
-             "sha256": hashlib.sha256(pt.read_bytes()).hexdigest(), "n_candidates": n_candidates},
+             "sha256": hashlib.sha256(pt.read_bytes()).hexdigest(), "n_candidates": n_candidates,
+             **({} if n_normalizer is None else {"n_normalizer": int(n_normalizer)})},
         ],
     }
     return cfg

@@ -98,10 +98,6 @@ class LiftConfig:
             waypoints, with the opening above ``min_width``.
         early_slip: end the retreat as ``slipped`` as soon as the opening
             falls to ``min_width`` (position-driven fingers never reopen).
-        skip_free_approach: when the early-exit queries found the whole
-            approach free, teleport the hand to where the driven approach
-            stops (``approach_stop`` short of the grasp) and simulate only
-            the last waypoint, instead of the 25 waypoints from the pre-grasp.
 
     :data:`FAST_LIFT` sets three of these; its label agreement with the full
     test is measured in ``benchmarks/bench_lift_fast.py`` (docs/BENCHMARKS.md, section 11.1).
@@ -128,8 +124,6 @@ class LiftConfig:
     success_clearance: float | None = None
     success_hold_waypoints: int = 2
     early_slip: bool = False
-    skip_free_approach: bool = False
-    approach_stop: float = 0.0014
 
     def __post_init__(self) -> None:
         for name in ("pregrasp_distance", "approach_step", "approach_speed", "close_time", "lift_distance",
@@ -146,22 +140,20 @@ class LiftConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "close_settle_steps" else 1):
                 raise ValueError(f"{name} must be an int >= {0 if name == 'close_settle_steps' else 1}, got {v!r}")
-        for name in ("close_settle_speed", "min_close_time", "approach_stop"):
+        for name in ("close_settle_speed", "min_close_time"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         if self.success_clearance is not None and not (
                 math.isfinite(self.success_clearance) and 0 < self.success_clearance <= self.lift_distance):
             raise ValueError(f"success_clearance must be None or in (0, lift_distance], got {self.success_clearance!r}")
-        if self.approach_stop >= self.pregrasp_distance:
-            raise ValueError(f"approach_stop must be below pregrasp_distance, got {self.approach_stop!r}")
 
 
 #: The fast lift test for data generation: closing ends when the fingers stop,
 #: success once the object is held 4 cm clear of where it lay (two waypoints in a
 #: row), a slip as soon as the fingers close through.  Chosen on train-set scenes
 #: (seeds 0-79: settling alone agreed on 300 of 300 labels, 2 cm clearance on 297,
-#: skipping a free approach on only 266, so it is off); the agreement with
+#: skipping a free approach (tried, then removed) on only 266); the agreement with
 #: :class:`LiftConfig` () on test-set scenes is in docs/BENCHMARKS.md, section 11.1.
 FAST_LIFT = LiftConfig(close_settle_steps=8, success_clearance=0.04, early_slip=True)
 
@@ -273,9 +265,8 @@ def lift_test(
         gripper.park()
         return done("collision_at_spawn", 0, spec.max_opening, hit[0], early=True)
 
-    approach_free = False
     if early_exit:
-        decided, approach_free = _early_exit(gripper, T, others, gt, abort_on_contact, config, aabb_pre)
+        decided = _early_exit(gripper, T, others, gt, abort_on_contact, config, aabb_pre)
         gripper.park()
         if decided is not None:
             reason, body = decided
@@ -307,13 +298,7 @@ def lift_test(
             # Approach.
             k = _waypoint_steps(config.approach_step, config.approach_speed, dt)
             n_wp = max(1, int(round(config.pregrasp_distance / config.approach_step)))
-            first = 1
-            if approach_free and config.skip_free_approach:
-                # The queries found the sweep free: start where the driven hand stops,
-                # and simulate the last waypoint only (contacts still watched).
-                gripper.reset(T @ translation((0.0, 0.0, -config.approach_stop)), gt)
-                first = n_wp
-            for i in range(first, n_wp + 1):
+            for i in range(1, n_wp + 1):
                 gripper.move_to(T_pre @ translation((0.0, 0.0, config.pregrasp_distance * i / n_wp)))
                 touched = run(k, watch_contacts=True)
                 if touched:
@@ -380,8 +365,8 @@ def lift_test(
 def _early_exit(
     gripper: Gripper, T: np.ndarray, others: list[int], grasp_type: str, abort_on_contact: bool,
     config: LiftConfig, aabb_pre: tuple[np.ndarray, np.ndarray],
-) -> tuple[tuple[str, int | None] | None, bool]:
-    """``((reason, body) or None when uncertain, whether the whole approach sweep is free)``."""
+) -> tuple[str, int | None] | None:
+    """``(reason, body)`` when the outcome is certain without simulating, else None."""
     # The approach ends just short of the grasp (the driven hand stops ~1.4 mm short).
     end = config.pregrasp_distance - config.grasp_query_offset
     gripper._place_open(T @ translation((0.0, 0.0, -config.grasp_query_offset)), grasp_type)
@@ -399,10 +384,10 @@ def _early_exit(
                 break
     if hit:
         # Contact on the approach is certain; it only decides the trial when it aborts.
-        return (("contact_on_approach", hit[0]) if abort_on_contact else None), False
+        return ("contact_on_approach", hit[0]) if abort_on_contact else None
     if not gripper._box_occupied(T, others, config.closing_box_margin, grasp_type):
-        return ("closed_on_nothing", None), True
-    return None, True
+        return ("closed_on_nothing", None)
+    return None
 
 
 def _held_clear(client: int, hand: int, objects: list[int], z0: dict[int, float], clearance: float,
