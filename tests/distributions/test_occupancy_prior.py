@@ -88,6 +88,48 @@ def test_rejection_samples_match_grid_reference(disjoint_prior):
     assert float(inside.double().mean()) > 0.99
 
 
+def test_envelope_bounds_the_occupancy_and_matches_the_grid_reference(disjoint_prior):
+    env = disjoint_prior.envelope(24)
+    assert env.shape == (24, 24, 24) and bool((env > 0).all()) and bool((env <= 1).all())
+    # The bound holds at dense points of every cell (the boxes are much wider than a cell).
+    pts, w, z_grid = grid_reference(disjoint_prior.log_occupancy)
+    low, high = torch.tensor(LOW, dtype=torch.float64), torch.tensor(HIGH, dtype=torch.float64)
+    ijk = ((pts - low) / (high - low) * 24).long().clamp(0, 23)
+    bound = env[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+    assert bool((torch.exp(disjoint_prior.log_occupancy(pts)) <= bound).all())
+    res = disjoint_prior.sample_envelope(4000, generator=2)
+    x = res.samples
+    assert x.shape == (4000, 3) and res.n_violations == 0
+    assert bool(((x >= low) & (x <= high)).all())
+    frac_ref = float(w[in_box(pts, DISJOINT[0], 0.01)].sum())
+    frac = float(in_box(x, DISJOINT[0], 0.01).double().mean())
+    assert abs(frac - frac_ref) < 5 * math.sqrt(frac_ref * (1 - frac_ref) / 4000)
+    assert torch.allclose(x.mean(0), (w[:, None] * pts).sum(0), atol=0.004)
+    # The Z estimate is unbiased; it costs far fewer proposals than plain rejection.
+    rej = disjoint_prior.sample_rejection(4000, generator=3)
+    assert abs(res.z_estimate - z_grid) < 0.08 * z_grid
+    assert res.n_proposed + res.n_grid < 0.5 * rej.n_proposed
+    # Same law as plain rejection: the kernel two-sample statistic is at the level of two rejection runs.
+    same = float(mmd(rej.samples, disjoint_prior.sample_rejection(4000, generator=4).samples))
+    assert float(mmd(rej.samples, x)) < abs(same) + 0.002
+
+
+def test_envelope_violation_raises_the_bound_and_restarts():
+    # A plate 4 mm thick, between the corners of a 24-cell grid (cells 12.5 mm): the corners see
+    # almost nothing, so the first envelope is the floor there and proposals in the plate break it.
+    plate = [((0.15, 0.15, 0.1565), (0.1, 0.1, 0.002))]
+    prior = OccupancyPointPrior(smooth_box_log_occupancy(plate, sharpness=0.0003), LOW, HIGH)
+    res = prior.sample_envelope(1500, generator=5, floor=0.01)
+    assert res.n_violations > 0
+    z = res.samples[:, 2]
+    assert float(((z - 0.1565).abs() < 0.004).double().mean()) > 0.95
+    with pytest.raises(RuntimeError, match="exceeded the envelope"):
+        prior.sample_envelope(1500, generator=5, floor=0.01, max_restarts=0)
+    for bad in ({"grid": 0}, {"margin": 0.5}, {"floor": 0.0}):
+        with pytest.raises(ValueError):
+            prior.sample_envelope(10, generator=0, **bad)
+
+
 def test_normalised_log_prob_integrates_to_one(disjoint_prior):
     est = disjoint_prior.estimate_log_normalizer(100_000, generator=3)
     prior = disjoint_prior.with_log_normalizer(est.log_z)
@@ -168,6 +210,11 @@ def test_sample_uses_configured_sampler(l_prior):
     assert bool(torch.isfinite(prior.log_prob(x)).all())
     y = l_prior.sample((5,), generator=1)
     assert torch.equal(y, l_prior.sample((5,), generator=1))
+    env = OccupancyPointPrior(l_prior.log_occupancy, LOW, HIGH, sampler="envelope")
+    z = env.sample((6,), generator=1)
+    assert z.shape == (6, 3) and torch.equal(z, env.sample((6,), generator=1))
+    with pytest.raises(ValueError, match="sampler"):
+        OccupancyPointPrior(l_prior.log_occupancy, LOW, HIGH, sampler="grid")
 
 
 @pytest.mark.parametrize("dof", [4, 6])

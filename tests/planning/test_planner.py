@@ -81,18 +81,35 @@ def test_map_finds_the_analytic_optimum_and_beats_every_initial_sample(dof):
     assert {"success_rate", "init", "optimise", "total"} <= set(result.timing)
 
 
-def test_posterior_samples_concentrate_on_the_object():
+@pytest.mark.parametrize("sampler", ["hmc", "imh"])
+def test_posterior_samples_concentrate_on_the_object(sampler):
     post = analytic_posterior(4)
     result = plan_posterior(post, generator=1, n_success_samples=500, n_posterior_samples=400,
-                            hmc_burn_in=30, hmc_leapfrog=10)
+                            hmc_burn_in=30, hmc_leapfrog=10, posterior_sampler=sampler)
     assert result.samples.shape == (400, 5)
     post.manifold.check_point(result.samples)
     c = post.prior.grasp_point(result.samples)
     centre, half = (torch.tensor(v, dtype=torch.float64) for v in BOX)
     inside = ((c - centre).abs() <= half + 0.003).all(-1)
     assert float(inside.double().mean()) > 0.9
-    assert result.hmc is not None and result.hmc.overall_acceptance > 0.2
-    assert "hmc" in result.timing
+    assert result.sampler is not None and result.sampler.overall_acceptance > 0.1
+    assert (result.hmc is None) == (sampler == "imh") and (result.imh is None) == (sampler == "hmc")
+    assert sampler in result.timing
+    assert result.effective_sample_size > (20 if sampler == "imh" else 2)
+
+
+def test_imh_and_hmc_agree_on_the_analytic_posterior():
+    from bayesgrasp.inference.diagnostics import mmd
+
+    post = analytic_posterior(4)
+    a = plan_posterior(post, generator=3, n_success_samples=200, n_posterior_samples=600, posterior_sampler="imh")
+    b = plan_posterior(post, generator=4, n_success_samples=200, n_posterior_samples=600, posterior_sampler="hmc",
+                       hmc_burn_in=50, hmc_leapfrog=10)
+    # Same law: the position marginals agree (means within 3 mm) and the kernel MMD is small.
+    assert float((a.samples[:, :3].mean(0) - b.samples[:, :3].mean(0)).abs().max()) < 0.003
+    assert float(mmd(a.samples, b.samples)) < 0.05
+    with pytest.raises(ValueError, match="posterior_sampler"):
+        plan_posterior(post, generator=0, n_posterior_samples=10, posterior_sampler="nuts")
 
 
 def test_alternatives_are_distinct_and_deterministic():

@@ -6,7 +6,8 @@ seed, same object set, 5 objects in eval mode), render GIGA's single side
 view with the benchmark camera (optionally with dex depth noise), plan with
 a :class:`~bayesgrasp.planning.posterior.GraspModel`
 (:func:`bayesgrasp.planning.plan`: MAP of p(h | S = 1, obs) plus posterior
-samples by geodesic HMC), execute the best grasp with the lift test in the
+samples by independence Metropolis-Hastings around the optimised grasps, or geodesic
+HMC with ``--sampler hmc``), execute the best grasp with the lift test in the
 same world, and write into ``--out``:
 
 - ``scene.png``: the observed depth and the RGB image with the planned
@@ -41,8 +42,9 @@ from typing import Any
 __all__ = ["DEMO_PLAN_OPTIONS", "SCENES", "demo_noise_seed", "load_model", "register", "run", "run_demo"]
 
 SCENES: tuple[str, ...] = ("packed", "pile", "single")
-#: The demo's defaults for :func:`bayesgrasp.planning.plan` (overridden by ``plan_options``): HMC chains
-#: start at the optimised points, already in the posterior's bulk, so a short burn-in keeps the demo fast.
+#: The demo's defaults for :func:`bayesgrasp.planning.plan` (overridden by ``plan_options``): with
+#: ``posterior_sampler="hmc"`` the chains start at the optimised points, already in the posterior's bulk,
+#: so a short burn-in keeps the demo fast (the default sampler, IMH, does not use it).
 DEMO_PLAN_OPTIONS: dict[str, Any] = {"hmc_burn_in": 10}
 #: Stream of the depth noise under the scene seed: the benchmark's (stream 1, attempt 0).
 _STREAM_NOISE = 1
@@ -281,10 +283,11 @@ def run_demo(
                        title=f"{scene} seed {seed}, {dof}-DoF plan: {outcome}")
     _zoom_to_workspace(fig, obs.depth[0], intr.K, T_world_camera, obs.T_world_workspace)
     save_figure(fig, files["scene"])
+    sampler_name = "IMH" if result_plan.imh is not None else "HMC"
     if samples is not None:
         files["posterior"] = out_dir / "posterior.png"
         posterior_figure(samples, "r3s1" if dof == 4 else "r3s3",
-                         title=f"Grasp posterior ({len(samples)} HMC samples)", path=files["posterior"])
+                         title=f"Grasp posterior ({len(samples)} {sampler_name} samples)", path=files["posterior"])
     record.save(files["record"])
 
     result: dict[str, Any] = {
@@ -299,6 +302,9 @@ def run_demo(
         "plan_seed": plan_seed,
         "plan_options": {k: v for k, v in options.items() if isinstance(v, (int, float, str, bool))},
         "n_posterior_samples": 0 if samples is None else len(samples),
+        "posterior_sampler": None if samples is None else sampler_name.lower(),
+        "effective_sample_size": None if samples is None else _finite_or_none(result_plan.effective_sample_size),
+        "sampler_acceptance": None if result_plan.sampler is None else float(result_plan.sampler.overall_acceptance),
         "success": success,
         "outcome": "success" if success else "failure",
         "reason": reason,
@@ -314,6 +320,10 @@ def run_demo(
     }
     files["result"].write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 def _grasp_fields(best: Any, p_scene: float) -> dict[str, Any]:
@@ -403,7 +413,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None,
                    help="GraspModel checkpoint stem (STEM.pt + STEM.json); default: the shipped model of --dof")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default demo_out)")
-    p.add_argument("--samples", type=int, default=200, help="posterior samples by HMC (default 200; 0 = none)")
+    p.add_argument("--samples", type=int, default=200, help="posterior samples (default 200; 0 = none)")
+    p.add_argument("--sampler", choices=("imh", "hmc"), default="imh",
+                   help="posterior sampler: independence Metropolis-Hastings around the optimised grasps "
+                        "(default, exact and batched) or geodesic HMC (the seed's)")
     p.add_argument("--noise", choices=("none", "dex"), default="dex", help="depth noise (default dex)")
     p.add_argument("--objects", default="random_urdfs_test",
                    help="object set or folder (default random_urdfs_test, the held-out set)")
@@ -445,7 +458,8 @@ def run(args: argparse.Namespace) -> int:
 
     r = run_demo(scene=args.scene, seed=args.seed, dof=args.dof, model=args.model, out=args.out,
                  n_samples=args.samples, noise=args.noise, objects=args.objects, plan_seed=args.plan_seed,
-                 plan_options=options, progress=progress, arm=args.arm, gif=args.gif)
+                 plan_options={"posterior_sampler": args.sampler, **options}, progress=progress, arm=args.arm,
+                 gif=args.gif)
     timing = r["timing"]
     stages = ", ".join(f"{k} {v:.2f}" for k, v in timing.items() if k != "total")
     p = "n/a" if r["p_success"] is None else f"{r['p_success']:.3f}"
@@ -471,6 +485,11 @@ def run(args: argparse.Namespace) -> int:
     for key in ("scene", "posterior", "result", "record", "gif"):
         if key in r["files"]:
             print(f"wrote {r['files'][key]}")
+    if r["n_posterior_samples"]:
+        ess = r["effective_sample_size"]
+        print(f"posterior samples: {r['n_posterior_samples']} by {r['posterior_sampler'].upper()}, "
+              f"acceptance {r['sampler_acceptance']:.2f}, effective sample size "
+              f"{'n/a' if ess is None else f'{ess:.0f}'} (smallest over the coordinates)")
     if "posterior" not in r["files"]:
         print("no posterior.png (--samples 0)")
     print(f"done in {time.perf_counter() - t0:.1f} s")

@@ -68,6 +68,7 @@ __all__ = [
     "PriorExhaustedError",
     "LogOccupancy",
     "RejectionResult",
+    "EnvelopeResult",
     "PriorHMCResult",
     "NormalizerEstimate",
     "OccupancyPointPrior",
@@ -114,6 +115,29 @@ class RejectionResult:
     samples: torch.Tensor
     n_proposed: int
     acceptance_rate: float
+    time_s: float
+
+
+@dataclass(frozen=True)
+class EnvelopeResult:
+    """Output of :meth:`OccupancyPointPrior.sample_envelope`.
+
+    Attributes:
+        samples: (n, 3) draws from p(x | o = 1, P) (exact where the envelope bounds the occupancy).
+        n_proposed: envelope proposals drawn in the final (violation-free) pass.
+        n_grid: occupancy evaluations spent building the envelope.
+        z_estimate: accepted / proposed x the envelope's mean over the box: an unbiased
+            estimate of Z = E_U[p(o = 1 | x, P)].
+        n_violations: proposals whose occupancy exceeded the envelope (each raised its
+            cell's bound and restarted the pass); 0 when the first envelope held.
+        time_s: wall-clock seconds.
+    """
+
+    samples: torch.Tensor
+    n_proposed: int
+    n_grid: int
+    z_estimate: float
+    n_violations: int
     time_s: float
 
 
@@ -246,8 +270,9 @@ class OccupancyPointPrior(Distribution):
         log_normalizer: log Z if known (see :meth:`estimate_log_normalizer`);
             ``None`` leaves ``log_prob`` unnormalised (off by the constant
             ``-log Z``, which MAP and MCMC do not need).
-        sampler: what :meth:`sample` uses: ``"rejection"`` (exact, default)
-            or ``"hmc"``.
+        sampler: what :meth:`sample` uses: ``"rejection"`` (exact, default),
+            ``"envelope"`` (rejection from a piecewise-constant envelope fitted on a coarse
+            grid, :meth:`sample_envelope`; several times fewer occupancy evaluations) or ``"hmc"``.
         hmc_options: keyword arguments for :meth:`sample_hmc` when
             ``sampler="hmc"``.
     """
@@ -276,8 +301,8 @@ class OccupancyPointPrior(Distribution):
         self.box = UniformBox(low_t, high_t)  # validates finiteness and high > low
         if log_normalizer is not None and not (isinstance(log_normalizer, (int, float)) and math.isfinite(log_normalizer) and log_normalizer <= 1e-9):
             raise ValueError(f"log_normalizer must be a finite number <= 0 (Z <= 1), got {log_normalizer!r}")
-        if sampler not in ("rejection", "hmc"):
-            raise ValueError(f"sampler must be 'rejection' or 'hmc', got {sampler!r}")
+        if sampler not in ("rejection", "envelope", "hmc"):
+            raise ValueError(f"sampler must be 'rejection', 'envelope' or 'hmc', got {sampler!r}")
         self.log_occupancy = log_occupancy
         self.log_normalizer = None if log_normalizer is None else float(log_normalizer)
         self.sampler = sampler
@@ -392,6 +417,115 @@ class OccupancyPointPrior(Distribution):
         samples = torch.cat(kept)[:n]
         return RejectionResult(samples, proposed, n_kept / proposed, time.perf_counter() - t0)
 
+    def envelope(self, grid: int = 24, *, margin: float = 2.0, floor: float = 0.05,
+                 batch_size: int = 16384) -> torch.Tensor:
+        """A piecewise-constant bound of the occupancy on a ``grid^3`` partition of the box.
+
+        The occupancy is read at the ``(grid + 1)^3`` cell corners; a cell's bound is
+        ``min(1, margin * m + floor)`` with ``m`` the largest corner value of the cell and its 26
+        neighbours (a 3-cell-wide window, so a surface between corners still raises the cells
+        around it).  Not a proof of a bound for an arbitrary network (a feature thinner than a
+        cell could peak between corners): :meth:`sample_envelope` checks every proposal.
+
+        Returns:
+            (grid, grid, grid) bounds in (0, 1], cell (i, j, k) spanning
+            ``low + (i, j, k) * (high - low) / grid`` to the next corner.
+        """
+        _check_int(grid, "grid", 1)
+        _check_int(batch_size, "batch_size", 1)
+        if not (math.isfinite(margin) and margin >= 1.0):
+            raise ValueError(f"margin must be >= 1, got {margin!r}")
+        if not (math.isfinite(floor) and 0.0 < floor <= 1.0):
+            raise ValueError(f"floor must be in (0, 1], got {floor!r}")
+        low, high = self.low.to(torch.float64), self.high.to(torch.float64)
+        axes = [torch.linspace(float(low[i]), float(high[i]), grid + 1, dtype=torch.float64) for i in range(3)]
+        corners = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)
+        with torch.no_grad():
+            occ = torch.cat([torch.exp(self._log_occ(c.to(self.low.dtype))).to(torch.float64)
+                             for c in torch.split(corners, batch_size)])
+        occ = occ.reshape(1, 1, grid + 1, grid + 1, grid + 1)
+        cell = torch.nn.functional.max_pool3d(occ, kernel_size=2, stride=1)  # (1, 1, G, G, G)
+        window = torch.nn.functional.max_pool3d(cell, kernel_size=3, stride=1, padding=1)
+        return (margin * window[0, 0] + floor).clamp(max=1.0)
+
+    def sample_envelope(
+        self, n: int, *, generator: SeedLike, grid: int = 24, margin: float = 2.0, floor: float = 0.05,
+        batch_size: int = 4096, max_proposals: int = 10_000_000, max_restarts: int = 20,
+    ) -> EnvelopeResult:
+        """``n`` draws by rejection from the piecewise-constant :meth:`envelope`.
+
+        A cell is chosen with probability proportional to its bound times its volume (all
+        cells are equal), a point uniformly inside it, and accepted with probability
+        occupancy / bound: exact whenever the bound holds, since the accepted points then
+        have density proportional to the occupancy on the box.  A proposal whose occupancy
+        exceeds its cell's bound is a violation: that cell's bound is raised to
+        ``min(1, margin * occupancy + floor)`` and the pass restarts from nothing (so the
+        returned draws all come from one pass under one envelope that held at every
+        proposal of it).  With the default ``floor`` 0.05 the proposals cost about
+        ``(mean bound) / Z`` per draw against ``1 / Z`` for :meth:`sample_rejection`
+        (docs/BENCHMARKS.md section 12 measures both, and their agreement, on benchmark scenes).
+
+        Raises:
+            PriorExhaustedError: more than ``max_proposals`` proposals in one pass.
+            RuntimeError: the envelope was violated ``max_restarts`` times.
+        """
+        _check_int(n, "n", 1)
+        _check_int(batch_size, "batch_size", 1)
+        _check_int(max_proposals, "max_proposals", 1)
+        _check_int(max_restarts, "max_restarts", 0)
+        t0 = time.perf_counter()
+        g = torch_generator(generator)
+        env = self.envelope(grid, margin=margin, floor=floor)
+        n_grid = (grid + 1) ** 3
+        low, high = self.low.to(torch.float64), self.high.to(torch.float64)
+        size = (high - low) / grid
+        dtype = self.low.dtype
+        violations, restarts = 0, 0
+        with torch.no_grad():
+            while True:
+                flat = env.reshape(-1)
+                kept: list[torch.Tensor] = []
+                n_kept, proposed, violated = 0, 0, False
+                while n_kept < n:
+                    if proposed >= max_proposals:
+                        raise PriorExhaustedError(
+                            f"envelope rejection accepted {n_kept} of {proposed} proposals "
+                            f"(rate {n_kept / max(proposed, 1):.2e}); raise max_proposals or use sample_hmc",
+                            accepted=n_kept, proposed=proposed,
+                        )
+                    idx = torch.multinomial(flat, batch_size, replacement=True, generator=g)
+                    ijk = torch.stack([idx // (grid * grid), (idx // grid) % grid, idx % grid], dim=-1)
+                    x = low + (ijk.to(torch.float64) + torch.rand(batch_size, 3, generator=g, dtype=torch.float64)) * size
+                    x = torch.minimum(torch.maximum(x, low), high).to(dtype)
+                    u = torch.rand(batch_size, generator=g, dtype=torch.float64)
+                    log_p = self._log_occ(x).to(torch.float64)
+                    if bool((log_p > 1e-6).any()):
+                        raise ValueError("log_occupancy returned values > 0: an occupancy must be a probability <= 1")
+                    bound = flat[idx]
+                    p = torch.exp(log_p)
+                    over = p > bound
+                    if bool(over.any()):
+                        violations += int(over.sum())
+                        restarts += 1
+                        if restarts > max_restarts:
+                            raise RuntimeError(
+                                f"the occupancy exceeded the envelope at {violations} proposals in {restarts} passes; "
+                                "use a finer grid, a larger margin or floor, or sampler='rejection'")
+                        raised = (margin * p[over] + floor).clamp(max=1.0)
+                        flat = flat.scatter_reduce(0, idx[over], raised, reduce="amax")
+                        env = flat.reshape(env.shape)
+                        violated = True
+                        break
+                    acc = torch.log(u) < log_p - torch.log(bound)
+                    kept.append(x[acc])
+                    n_kept += int(acc.sum())
+                    proposed += batch_size
+                if not violated:
+                    break
+        samples = torch.cat(kept)[:n]
+        z = n_kept / proposed * float(env.mean())
+        return EnvelopeResult(samples, proposed, n_grid, z, violations, time.perf_counter() - t0)
+
     def sample_hmc(
         self,
         n_samples: int,
@@ -448,6 +582,8 @@ class OccupancyPointPrior(Distribution):
         n = max(int(math.prod(shape)), 1)
         if self.sampler == "rejection":
             x = self.sample_rejection(n, generator=generator).samples
+        elif self.sampler == "envelope":
+            x = self.sample_envelope(n, generator=generator).samples
         else:
             opts = dict(self.hmc_options)
             chains = min(int(opts.pop("n_chains", 32)), n)

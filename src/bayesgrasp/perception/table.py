@@ -160,6 +160,7 @@ def estimate_table(
     n_iterations: int = 200,
     max_fit_points: int = 20_000,
     snap: float = 2e-4,
+    point_map: np.ndarray | None = None,
 ) -> TableEstimate:
     """Fit the table plane of one depth view and the view's depth-scale factor ``k``.
 
@@ -183,6 +184,8 @@ def estimate_table(
             is the known table itself: the estimate returns it exactly (``scale`` 1.0,
             not a fallback), so noise-free depth gives the known-height pipeline's
             points bit for bit (a z-buffer fit is ~2e-5 off; dex's k has sd 3e-2).
+        point_map: ``(H, W, 3)`` the view's :func:`~bayesgrasp.perception.depth.depth_to_point_map`
+            if the caller already has it (saves back-projecting the image again).
 
     Returns:
         :class:`TableEstimate` (``fallback`` set when a bound failed).
@@ -219,9 +222,9 @@ def estimate_table(
     d = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
     if not (np.isfinite(d) & (d > 0)).any():
         return _known(n_t, table_height, c, 0, "no_valid_pixel")
-    pmap = depth_to_point_map(d, K, T)
-    p = pmap.reshape(-1, 3).astype(np.float64)
-    p = p[np.isfinite(p[:, 2])]
+    pmap = depth_to_point_map(d, K, T) if point_map is None else point_map
+    p = pmap.reshape(-1, 3)
+    p = p[np.isfinite(p[:, 2])].astype(np.float64)
     # Each point's implied scale if it lay on the known table; the table's points share one k.
     k_pt = (n_t @ c - p @ n_t) / s
     band = max_scale_error + threshold / s
@@ -242,9 +245,14 @@ def estimate_table(
         inl = np.abs(cand @ normal + offset) <= threshold
         if inl.sum() < 3:
             break
-        m = cand[inl].mean(axis=0)
-        _, _, vt = np.linalg.svd(cand[inl] - m, full_matrices=False)
-        normal = vt[-1] if vt[-1] @ n_t >= 0 else -vt[-1]
+        pts = cand[inl]
+        m = pts.mean(axis=0)
+        # The plane's normal is the scatter matrix's eigenvector of the smallest eigenvalue (what
+        # the SVD of the centred points gives, from a 3 x 3 matrix instead of an N x 3 one).
+        centred = pts - m
+        _, vecs = np.linalg.eigh(centred.T @ centred)
+        nrm = vecs[:, 0]
+        normal = nrm if nrm @ n_t >= 0 else -nrm
         offset = float(-normal @ m)
     inl = np.abs(cand @ normal + offset) <= threshold
     n_inl = int(inl.sum())
@@ -329,14 +337,19 @@ def table_points(
         ``(M, 3)`` float32 points (corrected depth) and the view's :class:`TableEstimate`.
     """
     T = check_transform(T_world_camera).numpy()
+    d0 = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+    pmap = depth_to_point_map(d0, K, T)
     if estimate:
-        table = estimate_table(depth, K, T, rng=rng, table_height=table_height, **fit_options)  # type: ignore[arg-type]
+        table = estimate_table(d0, K, T, rng=rng, table_height=table_height, point_map=pmap,
+                               **fit_options)  # type: ignore[arg-type]
     else:
         table = _known(np.array([0.0, 0.0, 1.0]), table_height, T[:3, 3].astype(np.float64), 0, "disabled")
-    d = correct_depth(depth, table) if table.scale != 1.0 else depth
-    pmap = depth_to_point_map(d, K, T)
     p = pmap.reshape(-1, 3)
     p = p[np.isfinite(p[:, 2])]
+    if table.scale != 1.0:
+        # depth / k moves every point along its ray towards the camera centre c: c + (p - c) / k.
+        c = T[:3, 3].astype(np.float32)
+        p = c + (p - c) / np.float32(table.scale)
     p, _ = crop_box(p, low, high)
     p, _ = remove_table_plane(p, table, eps)
     return p, table

@@ -50,7 +50,9 @@ from bayesgrasp.geometry.rotations import (
     quat_xyzw_to_matrix,
     s1_to_top_down_quat_xyzw,
 )
+from bayesgrasp.inference.diagnostics import effective_sample_size
 from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
+from bayesgrasp.inference.imh import IMHResult, independence_mh
 from bayesgrasp.inference.map import MAPResult, find_map
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, validate_cloud
@@ -157,10 +159,10 @@ class GraspPlan:
         prior_values: (n_prior,) log posterior of every prior sample drawn
             for initialisation (the plan's best value is >= their max).
         success_rate: the p(S = 1 | obs) estimate used.
-        samples: (n, D) posterior samples (HMC), or None.
-        hmc: the sampler's output, or None.
+        samples: (n, D) posterior samples (``posterior_sampler``: IMH or HMC), or None.
+        hmc: the output of HMC when it drew the samples, else None.
         timing: seconds per stage ("posterior", "success_rate", "init",
-            "optimise", "hmc", "total").
+            "optimise", "imh" or "hmc" (the sampler), "total").
         dof: 4 or 6.
         motion: with ``plan(..., arm=)``: the :class:`~bayesgrasp.planning.motion.GraspMotion`
             executing ``grasps[0]`` (None when no grasp is reachable); else None.
@@ -178,6 +180,24 @@ class GraspPlan:
     posterior: GraspPosterior | None = field(default=None, repr=False)
     motion: Any = field(default=None, repr=False)
     reachability: Any = field(default=None, repr=False)
+    #: the output of independence Metropolis-Hastings when it drew the samples, else None.
+    imh: IMHResult | None = field(default=None, repr=False)
+
+    @property
+    def sampler(self) -> HMCResult | IMHResult | None:
+        """Whichever sampler drew :attr:`samples` (None without samples)."""
+        return self.imh if self.imh is not None else self.hmc
+
+    @property
+    def effective_sample_size(self) -> float:
+        """The smallest per-coordinate ESS of :attr:`samples` (NaN without samples)."""
+        if self.imh is not None:
+            return self.imh.min_ess
+        if self.hmc is None or self.hmc.samples.shape[0] < 4:
+            return float("nan")
+        ess = effective_sample_size(self.hmc.samples)
+        ess = ess[torch.isfinite(ess)]
+        return float(ess.min()) if ess.numel() else float("nan")
 
     @property
     def best(self) -> PlannedGrasp:
@@ -258,6 +278,8 @@ def plan_posterior(
     min_separation: tuple[float, float] = (0.01, 0.2),
     n_success_samples: int | None = None,
     n_posterior_samples: int = 0,
+    posterior_sampler: str = "imh",
+    imh_options: dict[str, Any] | None = None,
     hmc_step_size: float | Sequence[float] = (0.004, 0.01),
     hmc_leapfrog: int = 20,
     hmc_burn_in: int = 100,
@@ -284,9 +306,17 @@ def plan_posterior(
             the same grasp.
         n_success_samples: fresh prior samples for p(S = 1 | obs); None (default)
             reuses the ``n_prior`` initial draws, which are prior samples too.
-        n_posterior_samples: HMC samples in total (0: none); the chains start
-            at the k optimised points, ``ceil(n / k)`` kept per chain.
-        hmc_step_size, hmc_leapfrog, hmc_burn_in: sampler settings (per
+        n_posterior_samples: posterior samples in total (0: none).
+        posterior_sampler: ``"imh"`` (default): independence Metropolis-Hastings from a
+            mixture around the k optimised points, adapted on a pilot batch
+            (:func:`~bayesgrasp.inference.imh.independence_mh`; exact, gradient-free, batched:
+            ~20x faster than HMC here for the same effective sample size, docs/BENCHMARKS.md
+            section 12); ``"hmc"``: geodesic HMC, chains started at the k optimised points,
+            ``ceil(n / k)`` kept per chain (the seed's sampler).
+        imh_options: :func:`~bayesgrasp.inference.imh.independence_mh` options
+            (``n_chains`` 8, ``thin`` 4, ``burn_in`` 10, ``n_pilot`` 512, ``n_adapt`` 2,
+            proposal scales).
+        hmc_step_size, hmc_leapfrog, hmc_burn_in: HMC settings (per
             factor: position m, rotation rad).
     """
     if not isinstance(posterior, GraspPosterior):
@@ -300,6 +330,8 @@ def plan_posterior(
         raise ValueError(f"k ({k}) must not exceed n_prior ({n_prior})")
     if objective not in ("posterior", "ratio"):
         raise ValueError(f"objective must be 'posterior' or 'ratio', got {objective!r}")
+    if posterior_sampler not in ("imh", "hmc"):
+        raise ValueError(f"posterior_sampler must be 'imh' or 'hmc', got {posterior_sampler!r}")
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
@@ -358,18 +390,25 @@ def plan_posterior(
             success_probability_spread=float(spread[i]),
         ))
 
-    samples = hmc_result = None
+    samples = hmc_result = imh_result = None
     if n_posterior_samples > 0:
         t = time.perf_counter()
         finite = torch.isfinite(result.values)
         chains = result.points[finite]
-        per_chain = math.ceil(n_posterior_samples / chains.shape[0])
-        sampler = GeodesicHMC(post, hmc_step_size, hmc_leapfrog)
-        hmc_result = sampler.sample(chains, per_chain, burn_in=hmc_burn_in, generator=g)
-        samples = hmc_result.samples.reshape(-1, chains.shape[-1])[:n_posterior_samples]
-        timing["hmc"] = time.perf_counter() - t
+        if posterior_sampler == "imh":
+            opts = {"n_chains": 8, "thin": 4, "burn_in": 10, "n_pilot": 512, "n_adapt": 2, **(imh_options or {})}
+            per_chain = math.ceil(n_posterior_samples / int(opts["n_chains"]))
+            imh_result = independence_mh(post, chains, per_chain, generator=g, **opts)
+            samples = imh_result.samples.reshape(-1, chains.shape[-1])[:n_posterior_samples]
+        else:
+            per_chain = math.ceil(n_posterior_samples / chains.shape[0])
+            sampler = GeodesicHMC(post, hmc_step_size, hmc_leapfrog)
+            hmc_result = sampler.sample(chains, per_chain, burn_in=hmc_burn_in, generator=g)
+            samples = hmc_result.samples.reshape(-1, chains.shape[-1])[:n_posterior_samples]
+        timing[posterior_sampler] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
-    return GraspPlan(grasps, result, prior_values, success, samples, hmc_result, timing, posterior.dof, posterior)
+    return GraspPlan(grasps, result, prior_values, success, samples, hmc_result, timing, posterior.dof, posterior,
+                     imh=imh_result)
 
 
 def plan(
@@ -377,7 +416,7 @@ def plan(
     model: GraspModel,
     *,
     generator: SeedLike,
-    prior_sampler: str = "rejection",
+    prior_sampler: str = "envelope",
     arm: Any = None,
     max_replans: int = 3,
     min_probability: float | None = None,
@@ -396,7 +435,9 @@ def plan(
         model: occupancy network + ratio ensemble + prior settings.
         generator: int seed or torch.Generator; the only randomness (the
             point-cloud resampling seed is drawn from it too).
-        prior_sampler: "rejection" (exact) or "hmc" for the prior draws.
+        prior_sampler: "envelope" (default: rejection from a grid envelope,
+            checked at every proposal: several times fewer occupancy evaluations, the same law,
+            docs/BENCHMARKS.md section 12), "rejection" (from the uniform box, exact) or "hmc".
         arm: None (default: grasps for a free hand, as always) or a
             :class:`~bayesgrasp.planning.motion.MotionPlanner` (an arm in a world holding the
             scene; on a real robot ``MotionPlanner.from_observation(observation, arm_spec, hand)``,

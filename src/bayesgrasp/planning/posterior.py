@@ -300,7 +300,7 @@ class GraspPosterior:
         observation: Observation | np.ndarray | torch.Tensor,
         *,
         rng: NumpySeedLike,
-        prior_sampler: str = "rejection",
+        prior_sampler: str = "envelope",
         hmc_options: dict[str, Any] | None = None,
     ) -> GraspPosterior:
         """Encode ``observation`` once and assemble prior + ratio.
@@ -310,7 +310,9 @@ class GraspPosterior:
             observation: an :class:`Observation`, or a ready point cloud (N, 3)
                 in the workspace frame.
             rng: seed of the point-cloud resampling.
-            prior_sampler: "rejection" (exact) or "hmc" for prior draws.
+            prior_sampler: "envelope" (default: rejection from a grid envelope,
+                checked at every proposal, docs/BENCHMARKS.md section 12), "rejection" (from the
+                uniform box, exact, several times slower) or "hmc" for prior draws.
         """
         if not isinstance(model, GraspModel):
             raise TypeError(f"model must be a GraspModel, got {type(model).__name__}")
