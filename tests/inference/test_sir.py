@@ -130,3 +130,28 @@ def test_bad_arguments() -> None:
         sampling_importance_resampling(post, prop, 10, 1, generator=None)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="n_samples"):
         sampling_importance_resampling(post, prop, 10, 1.5, generator=0)  # type: ignore[arg-type]
+
+
+def test_zero_samples_draws_and_weighs_the_proposals_only() -> None:
+    """n_samples = 0: the same proposals, weights and evidence as any M, no resampling draws."""
+    post = _vmf_s2(2.0, torch.tensor([0.0, 0.0, 1.0], dtype=F64))
+    prop = UniformSphere(2, dtype=F64)
+    g0, g1 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    none = sampling_importance_resampling(post, prop, 2_000, 0, generator=g0)
+    some = sampling_importance_resampling(post, prop, 2_000, 300, generator=g1)
+    assert none.samples.shape == (0, 3) and none.indices.shape == (0,)
+    assert torch.equal(none.proposals, some.proposals) and torch.equal(none.log_weights, some.log_weights)
+    assert none.log_evidence == some.log_evidence and none.ess == some.ess
+    # The generator moved by the proposals alone: its next draws are the resampling's.
+    assert torch.equal(_multinomial_indices(none.log_weights, 300, g0), some.indices)
+
+
+def test_resampling_consumes_the_generator_like_torch_multinomial() -> None:
+    """The inverse-CDF draws equal torch.multinomial(softmax(log w), M, replacement=True) on the same
+    generator, index for index, and leave it in the same state (so either can replace the other)."""
+    for seed, (n, scale) in enumerate([(2, 1.0), (17, 3.0), (4096, 10.0), (8192, 0.1)]):
+        lw = torch.randn(n, generator=torch.Generator().manual_seed(100 + seed), dtype=F64) * scale
+        g0, g1 = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+        ref = torch.multinomial(torch.softmax(lw, 0), 2_000, replacement=True, generator=g0)
+        assert torch.equal(_multinomial_indices(lw, 2_000, g1), ref)
+        assert torch.equal(g0.get_state(), g1.get_state())

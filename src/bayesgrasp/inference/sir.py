@@ -124,7 +124,9 @@ def _multinomial_indices(
     log_weights: torch.Tensor, n_samples: int, generator: torch.Generator
 ) -> torch.Tensor:
     # Inverse-CDF draws in float64: exact multinomial resampling with no cap
-    # on the number of categories (torch.multinomial stops at 2**24).
+    # on the number of categories (torch.multinomial stops at 2**24).  One
+    # uniform double per draw, like torch.multinomial(w, n, replacement=True):
+    # the same generator gives the same indices and end state (tests/inference/test_sir.py).
     lw = log_weights.to(torch.float64)
     w = torch.exp(lw - torch.logsumexp(lw, 0))
     cdf = torch.cumsum(w, 0)
@@ -161,7 +163,8 @@ def sampling_importance_resampling(
             constant offset only shifts ``log_evidence``).  Its support must
             cover the posterior's.
         n_proposals: N, the number of proposal draws (> 0).
-        n_samples: M, the number of resampled points (> 0).
+        n_samples: M, the number of resampled points (>= 0; with 0 the proposals are
+            still drawn and weighted, e.g. for ``log_evidence`` alone).
         generator: torch.Generator or int seed; all randomness (proposals and
             resampling) comes from it.
         chunk_size: evaluate the densities on at most this many points at once
@@ -172,15 +175,15 @@ def sampling_importance_resampling(
         :class:`SIRResult`; ``samples`` has shape (n_samples, D).
 
     Raises:
-        ValueError: non-positive counts, a density returning NaN or +inf, a
+        ValueError: no proposals or negative ``n_samples``, a density returning NaN or +inf, a
             proposal density that is not finite at its own samples, or every
             weight being zero (no proposal lands where the posterior has mass).
     """
-    for name, value in (("n_proposals", n_proposals), ("n_samples", n_samples)):
+    for name, value, least in (("n_proposals", n_proposals, 1), ("n_samples", n_samples, 0)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-        if value <= 0:
-            raise ValueError(f"{name} must be > 0, got {value}")
+        if value < least:
+            raise ValueError(f"{name} must be >= {least}, got {value}")
     if chunk_size is None:
         chunk_size = n_proposals
     elif isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
