@@ -103,6 +103,70 @@ def test_success_rate_and_probability_from_exact_ratios():
         post.success_probability(h, 1.5)
 
 
+@pytest.mark.parametrize("dof", [4, 6])
+def test_from_occupancy_is_from_models_prior_alone(dof):
+    """One assembly: the network-only posterior has from_model's prior exactly, and log r = 0."""
+    model = small_model(dof)
+    full = GraspPosterior.from_model(model, cloud(), rng=0)
+    alone = GraspPosterior.from_occupancy(model.occupancy, cloud(), dof, rng=0, prior_low=model.prior_low,
+                                          prior_high=model.prior_high, fingertip_offset=model.fingertip_offset)
+    h = full.prior.sample((64,), generator=1)
+    assert torch.equal(alone.prior.sample((64,), generator=1), h)
+    assert torch.equal(alone.log_prior(h), full.log_prior(h))
+    assert torch.equal(alone.log_ratio(h), torch.zeros(64, dtype=h.dtype))
+    assert torch.equal(alone.log_prob(h), alone.log_prior(h))
+    assert alone.dof == dof and alone.planes is not None
+
+
+def test_with_normalised_prior_makes_the_prior_a_density():
+    post, _ = analytic_posterior(6, lambda h: torch.full(h.shape[:-1], 0.5, dtype=h.dtype))
+    normed = post.with_normalised_prior(2**15, generator=0)
+    point = normed.prior.point_prior
+    # Mass 1 over the box: E_U[p(c)] vol(box) (an independent Monte Carlo estimate).
+    c = point.box.sample((2**17,), generator=torch.Generator().manual_seed(9))
+    mass = torch.exp(point.log_prob(c)) * torch.prod(point.high - point.low)
+    se = float(mass.std()) / len(mass) ** 0.5
+    assert abs(float(mass.mean()) - 1.0) < 4 * se + 0.02  # + the normaliser's own error (~1 %)
+    # Only log Z moved: a constant shift of log_prior, the ratio and the draws are the same.
+    h = post.prior.sample((50,), generator=3)
+    shift = normed.log_prior(h) - post.log_prior(h)
+    assert float(shift.max() - shift.min()) < 1e-12 and float(shift[0]) > 0
+    assert torch.equal(normed.log_ratio(h), post.log_ratio(h))
+    assert torch.equal(normed.prior.sample((50,), generator=3), h)
+    torch.testing.assert_close(normed.log_prob(h), normed.log_prior(h) + normed.log_ratio(h))
+    assert post.log_prior(h).shape == (50,)  # the original is untouched
+    with pytest.raises(TypeError, match="OccupancyGraspPrior"):
+        GraspPosterior(point.box, lambda h, s: h[..., 0], post.manifold, 6).with_normalised_prior(100, generator=0)
+
+
+def test_sample_sir_puts_its_draws_where_a_known_posterior_has_its_mass():
+    """log r = k cos(a) - log I0(k) on the angle of a 4-DoF grasp (E_p[r] = 1): the posterior's angle is
+    von Mises(0, k), E[cos a] = I1(k) / I0(k), its position the prior's; SIR's weights are log r exactly."""
+    from scipy.special import i0, i1
+
+    k = 2.0
+    point = OccupancyPointPrior(smooth_box_log_occupancy([BOX]), (0.0, 0.0, 0.05), (0.3, 0.3, 0.3))
+    prior = OccupancyGraspPrior(point, 4)
+
+    def log_ratio_fn(h: torch.Tensor, s: float) -> torch.Tensor:
+        return k * h[..., 3] - float(np.log(i0(k)))
+
+    post = GraspPosterior(prior, log_ratio_fn, prior.manifold, 4, labelled=False, success_rate=0.5)
+    res = post.sample_sir(4000, 40_000, generator=7)
+    assert res.samples.shape == (4000, 5) and res.proposals.shape == (40_000, 5)
+    assert torch.equal(res.proposals, prior.sample((40_000,), generator=7))  # candidates: the prior's draws
+    assert torch.equal(res.log_weights, log_ratio_fn(res.proposals, 1.0))
+    assert abs(res.log_evidence) < 0.02  # log E_p[r] = 0
+    cos = res.samples[:, 3]
+    exact = float(i1(k) / i0(k))
+    assert abs(float(cos.mean()) - exact) < 4 * float(cos.std()) / min(res.ess, 4000) ** 0.5
+    assert abs(float(res.samples[:, 3].mean()) - float(res.proposals[:, 3].mean())) > 0.5  # moved off the prior
+    # The position marginal is the prior's (the ratio ignores it).
+    assert abs(float(res.samples[:, 2].mean() - res.proposals[:, 2].mean())) < 0.005
+    none = post.sample_sir(0, 40_000, generator=7)
+    assert none.samples.shape == (0, 5) and none.log_evidence == res.log_evidence
+
+
 # --------------------------------------------------------------------------
 # Proposal correction: a ratio trained on q-data with weights p/q yields
 # p(h | S=1) for the stated prior p (docstring of bayesgrasp.planning.posterior).

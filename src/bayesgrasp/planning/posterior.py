@@ -83,6 +83,7 @@ positive rate under the prior), and p(S = 1 | h) = min(1, r p).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -102,6 +103,7 @@ from bayesgrasp.geometry.hand import PANDA_MAX_OPENING
 from bayesgrasp.geometry.manifolds import Manifold
 from bayesgrasp.inference.calibration import Calibrator, as_calibrator
 from bayesgrasp.inference.posterior import Posterior
+from bayesgrasp.inference.sir import SIRResult, sampling_importance_resampling
 from bayesgrasp.models.checkpoint import (
     module_from_config,
     module_to_config,
@@ -366,6 +368,78 @@ class GraspPosterior:
             post.member_log_ratio_fn = member_log_ratio_fn
         return post
 
+    @classmethod
+    def from_occupancy(
+        cls,
+        occupancy: nn.Module,
+        observation: Observation | np.ndarray | torch.Tensor,
+        dof: int,
+        *,
+        rng: NumpySeedLike,
+        prior_low: Sequence[float] = CROP_LOW,
+        prior_high: Sequence[float] = CROP_HIGH,
+        fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
+        n_points: int = N_POINTS,
+    ) -> GraspPosterior:
+        """The occupancy grasp prior p(h | o = 1, P) alone, from an already-loaded occupancy network.
+
+        Assembled by :meth:`from_model` for a model whose ratio is r = 1 (log r = 0 for
+        every h), so prior and encoding are exactly the planner's: ``log_prob`` is the
+        (unnormalised, see :meth:`with_normalised_prior`) log prior and ``prior`` samples it.
+
+        Args:
+            occupancy: a ConvOccupancyNetwork (``encode``, ``log_occupancy``).
+            observation: an :class:`Observation`, or a point cloud (N, 3) in the workspace frame.
+            dof: 4 (h (5,) on R^3 x S^1) or 6 (h (7,) on R^3 x S^3).
+            rng: seed of the point-cloud resampling (an :class:`Observation` only).
+            prior_low, prior_high: box of the fingertip centre, m.
+            fingertip_offset: d of c(h) = x + d R e_z, m.
+            n_points: size of the point cloud drawn from an :class:`Observation`.
+        """
+        model = GraspModel(occupancy, _UnitRatio(dof), dof, labelled=False, success_rate=1.0, prior_low=prior_low,
+                           prior_high=prior_high, fingertip_offset=fingertip_offset, n_points=n_points)
+        return cls.from_model(model, observation, rng=rng)
+
+    def with_normalised_prior(self, n_normalizer: int, *, generator: SeedLike) -> GraspPosterior:
+        """This posterior with its occupancy grasp prior normalised (``log_prior`` a density, not up to log Z).
+
+        Z = E_U[p(o = 1 | c, P)] over the prior's box is estimated by plain Monte Carlo
+        from ``n_normalizer`` uniform points drawn with ``generator`` (relative standard
+        error about sqrt((1 - Z) / (n Z)): ~2 % for Z = 0.1, n = 2^15) and clipped to
+        Z <= 1.  Ratio, manifold, encoding and settings are shared with ``self``; sampling
+        the prior is unchanged (the rejection sampler ignores Z).
+
+        Raises:
+            TypeError: the prior is not an :class:`OccupancyGraspPrior` (see :meth:`from_model`).
+        """
+        prior = self.prior
+        if not isinstance(prior, OccupancyGraspPrior):
+            raise TypeError(f"with_normalised_prior needs an OccupancyGraspPrior, got {type(prior).__name__}")
+        point_prior = prior.point_prior
+        est = point_prior.estimate_log_normalizer(n_normalizer, generator=generator)
+        normalised = OccupancyGraspPrior(point_prior.with_log_normalizer(min(est.log_z, 0.0)), self.dof,
+                                         fingertip_offset=prior.fingertip_offset)
+        out = copy.copy(self)
+        out.prior = normalised
+        out.posterior = Posterior(normalised, self.posterior.log_ratio, self.manifold,
+                                  chunk_size=self.posterior.chunk_size, validate=self.posterior.validate)
+        return out
+
+    def sample_sir(self, n: int, n_candidates: int, *, generator: SeedLike) -> SIRResult:
+        """Sampling-importance-resampling of p(h | S = 1, obs) with the prior as the proposal.
+
+        ``n_candidates`` prior draws h_i (n_candidates, D), weighted by r(S = 1 | h_i, obs)
+        (the posterior's density over the prior's: ``log_weights`` are log r exactly), and
+        ``n`` of them resampled with replacement in proportion to r
+        (:func:`~bayesgrasp.inference.sir.sampling_importance_resampling`, all randomness
+        from ``generator``: candidates first, then the resampling).  The draws follow the
+        posterior as ``n_candidates`` grows (for a finite pool they are a little closer to
+        the prior); ``log_evidence`` = log mean_i r_i estimates log Z_r = log E_p[r(S = 1 | h, obs)]
+        (0 for a ratio calibrated to this prior).  ``n = 0`` draws and weighs the candidates only.
+        """
+        return sampling_importance_resampling(_RatioOverPrior(self), _PriorAsBase(self.prior), n_candidates, n,
+                                              generator=generator)
+
     # ---------------------------------------------------------------- density
     def log_prob(self, h: torch.Tensor) -> torch.Tensor:
         """Unnormalised log p(h | S = 1, obs): (*, D) -> (*,)."""
@@ -458,3 +532,44 @@ class GraspPosterior:
 
     def _calibrated(self, p: torch.Tensor) -> torch.Tensor:
         return p if self.calibrator is None else self.calibrator(p)
+
+
+class _UnitRatio(nn.Module):
+    """log r = 0 for every h: a :class:`GraspModel` of it has its prior as the posterior (:meth:`GraspPosterior.from_occupancy`)."""
+
+    labelled = False
+
+    def __init__(self, dof: int) -> None:
+        super().__init__()
+        self.dof = dof
+
+    def embed_x(self, x: torch.Tensor) -> torch.Tensor:
+        """Stacked planes (*, 3, C, R, R) -> (*, 1) zeros (nothing to embed)."""
+        return x.new_zeros(*x.shape[:-4], 1)
+
+    def forward_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
+        """theta (*, T) -> log r = 0 (*,)."""
+        return theta.new_zeros(theta.shape[:-1])
+
+
+class _RatioOverPrior:
+    """SIR's target as a density over the prior: log r(S = 1 | h, obs), (n, D) -> (n,)."""
+
+    def __init__(self, posterior: GraspPosterior) -> None:
+        self.posterior = posterior
+
+    def log_prob(self, h: torch.Tensor) -> torch.Tensor:
+        return self.posterior.log_ratio(h, 1.0)
+
+
+class _PriorAsBase:
+    """The prior as SIR's proposal, its own measure the base: draws from it, log density 0 (n, D) -> (n,)."""
+
+    def __init__(self, prior: Any) -> None:
+        self.prior = prior
+
+    def sample(self, sample_shape: torch.Size | tuple[int, ...], generator: torch.Generator) -> torch.Tensor:
+        return self.prior.sample(sample_shape, generator=generator)
+
+    def log_prob(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(h.shape[:-1], dtype=h.dtype, device=h.device)
