@@ -30,6 +30,7 @@ from pathlib import Path
 
 from bayesgrasp.data.generation import generate_shard, load_config
 from bayesgrasp.data.parallel import run_generation
+from bayesgrasp.planning.proposals import PROPOSAL_BUILDERS, build_proposal
 
 from _common import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
@@ -56,7 +57,7 @@ def throughput(cfg: dict, scenes: int, grasps: int, workers: int, shard_size: in
     try:
         t = time.perf_counter()
         s = run_generation(cfg, tmp, n_scenes=scenes, grasps_per_scene=grasps, workers=workers,
-                           shard_size=shard_size, seed_offset=seed_offset)
+                           shard_size=shard_size, seed_offset=seed_offset, proposal=build_proposal(cfg["proposal"]))
         wall = time.perf_counter() - t
         size = sum(p.stat().st_size for p in tmp.glob("*.h5"))
     finally:
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="write results.json here")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, builders=PROPOSAL_BUILDERS)
     t0 = time.perf_counter()
     thr = [throughput(cfg, args.scenes, args.grasps_per_scene, int(w), 1, args.seed_offset)
            for w in args.workers.split(",")]

@@ -115,7 +115,9 @@ def test_set_and_posterior_of_reach_the_dataset_config(tmp_path, capsys) -> None
     from bayesgrasp.cli.generate import posterior_config
     from importlib import resources
 
-    cfg = load_config("grasp4_vgn_packed", {"lift": {"fast": True}})
+    from bayesgrasp.planning.proposals import PROPOSAL_BUILDERS
+
+    cfg = load_config("grasp4_vgn_packed", {"lift": {"fast": True}}, builders=PROPOSAL_BUILDERS)
     out = posterior_config(cfg, "default", 0.3, 256, 512)
     comps = out["proposal"]["components"]
     assert out["proposal"]["weights"] == [0.3, 0.7] and comps[0]["type"] == "occupancy_prior"

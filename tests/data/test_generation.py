@@ -18,7 +18,7 @@ from bayesgrasp.data.generation import (
     occupancy_labels,
     reason_names,
 )
-from bayesgrasp.data.proposals import build_proposal
+from bayesgrasp.data.proposals import Proposal, build_proposal
 from bayesgrasp.sim.objects import blocks, block_shape
 from bayesgrasp.sim.scenes import SceneRecord
 from bayesgrasp.sim.world import World
@@ -44,10 +44,29 @@ def shard(tiny_cfg):
     return generate_shard(tiny_cfg, (3, 5), 12)
 
 
+class _NetworkProposal(Proposal):
+    """Stands in for a proposal built above the data layer (dof from its spec)."""
+
+    needs_context = True
+
+    def __init__(self, spec) -> None:
+        self.dof, self.name = int(spec.get("dof", 6)), spec.get("name", "stub")
+
+    def sample(self, n, generator, context=None):
+        raise NotImplementedError
+
+    def log_prob(self, h, context=None):
+        raise NotImplementedError
+
+
+#: Builders for the network-conditioned types of the shipped configs (validation builds, never samples).
+STUB_BUILDERS = {"occupancy_prior": _NetworkProposal, "posterior": _NetworkProposal}
+
+
 def test_shipped_configs_load_and_validate() -> None:
     kinds = {}
     for name in SHIPPED_CONFIGS:
-        cfg = load_config(name)
+        cfg = load_config(name, builders=STUB_BUILDERS)
         assert cfg["name"] == name
         kinds[name] = cfg["scene"]["kind"]
     assert kinds == {"single_depth": "single", "single_tsdf": "single", "packed_depth": "packed",
@@ -56,13 +75,22 @@ def test_shipped_configs_load_and_validate() -> None:
                      "grasp6_vgn_pile": "pile"}
     # The shipped models' data used the earlier velocity closing (kept so their commands reproduce them);
     # the standard-set configs label with the reference's position closing on the standard train objects.
-    assert {n: load_config(n)["lift"]["closing"] for n in ("grasp4_packed", "grasp6_vgn_pile")} == {
+    load = lambda n: load_config(n, builders=STUB_BUILDERS)  # noqa: E731
+    assert {n: load(n)["lift"]["closing"] for n in ("grasp4_packed", "grasp6_vgn_pile")} == {
         "grasp4_packed": "velocity", "grasp6_vgn_pile": "position"}
-    assert load_config("grasp6_vgn_pile")["scene"]["objects"] == "vgn_pile_train"
+    assert load("grasp6_vgn_pile")["scene"]["objects"] == "vgn_pile_train"
     assert load_config("packed_depth")["lift"]["closing"] == "position"  # the default
     # The benchmark's 20 N for the standard-set configs; the scene latent (U(35, 40)) for the earlier ones.
-    assert load_config("grasp4_vgn_packed")["lift"]["finger_force"] == 20.0
-    assert load_config("grasp6_packed")["lift"]["finger_force"] == "scene"
+    assert load("grasp4_vgn_packed")["lift"]["finger_force"] == 20.0
+    assert load("grasp6_packed")["lift"]["finger_force"] == "scene"
+    # The grasp configs mix in the occupancy prior, built above this layer: without builders, a clear error;
+    # with them, a component of the wrong dof is caught.
+    with pytest.raises(ValueError, match="occupancy_prior.*PROPOSAL_BUILDERS"):
+        load_config("grasp6_packed")
+    bad = load_config("grasp6_packed", builders=STUB_BUILDERS)["proposal"]
+    bad["components"][0]["dof"] = 4
+    with pytest.raises(ValueError, match="mix dof"):
+        load_config("grasp6_packed", {"proposal": bad}, builders=STUB_BUILDERS)
     assert load_config("single_tsdf")["tsdf"]["resolution"] == 40
     assert load_config("occupancy")["occupancy"]["n_points"] > 0
     assert load_config("packed_depth")["views"] == "side"

@@ -79,6 +79,24 @@ def test_two_runs_with_the_same_seeds_are_identical(cfg, reference, tmp_path) ->
     assert again.shards_generated == 0 and again.shards_skipped == 3
 
 
+def test_an_injected_proposal_is_the_one_drawn_from(cfg, reference, tmp_path) -> None:
+    """The proposal built from the spec and injected writes the dataset the spec alone does; the
+    injected object is what every shard draws from; one that does not fit the config is refused."""
+    from bayesgrasp.data.proposals import MixtureProposal, PriorProposal, TopDownProposal, build_proposal
+
+    run_generation(cfg, tmp_path / "same", **RUN, proposal=build_proposal(cfg["proposal"]))
+    assert_same_dataset(reference, tmp_path / "same")
+    mine = MixtureProposal([PriorProposal(name="mine")])
+    summary = run_generation(cfg, tmp_path / "mine", **{**RUN, "n_scenes": 2}, proposal=mine)
+    assert summary.grasps == 8
+    names = {str(n) for s in sorted((tmp_path / "mine").glob("*.h5")) for n in read_shard(s).arrays["proposal"]}
+    assert names == {"mine"}
+    with pytest.raises(ValueError, match="dof 4"):
+        run_generation(cfg, tmp_path / "bad", **RUN, proposal=TopDownProposal())
+    with pytest.raises(TypeError, match="Proposal"):
+        run_generation(cfg, tmp_path / "bad", **RUN, proposal=object())  # type: ignore[arg-type]
+
+
 def test_damaged_shards_are_detected_and_regenerated(cfg, reference, tmp_path) -> None:
     out = tmp_path / "d"
     shutil.copytree(reference, out)

@@ -221,95 +221,24 @@ def test_top_down_surface_density_matches_its_sampler() -> None:
     torch.testing.assert_close(b.quat_xyzw, __import__("bayesgrasp.geometry.rotations", fromlist=["x"]).top_down_angle_to_quat_xyzw(b.angle))
 
 
-def _box_cloud() -> ProposalContext:
-    """A 6 x 4 x 7 cm box's visible faces as a point cloud (what the occupancy network encodes)."""
-    g = torch.Generator().manual_seed(3)
-    c, h = torch.tensor([0.15, 0.15, 0.085], dtype=torch.float64), torch.tensor([0.03, 0.02, 0.035], dtype=torch.float64)
-    faces = []
-    for axis, sign in ((2, 1.0), (0, -1.0), (1, -1.0)):
-        p = (torch.rand(700, 3, generator=g, dtype=torch.float64) * 2 - 1) * h + c
-        p[:, axis] = c[axis] + sign * h[axis]
-        faces.append(p)
-    pts = torch.cat(faces)
-    nrm = torch.zeros_like(pts)
-    for k, (axis, sign) in enumerate(((2, 1.0), (0, -1.0), (1, -1.0))):
-        nrm[700 * k:700 * (k + 1), axis] = sign
-    return ProposalContext(pts, nrm, {"points": pts.numpy().astype("float32")})
+def test_builders_extend_the_spec_types_and_reach_mixture_components() -> None:
+    """Types above the data layer come from injected builders (the spec minus its type, name kept)."""
+    seen = []
 
+    def builder(spec):
+        seen.append(dict(spec))
+        return TopDownProposal(name=spec.get("name", "injected"))
 
-@pytest.mark.parametrize("dof", [4, 6])
-def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int) -> None:
-    from bayesgrasp.data.proposals import OccupancyPriorProposal
-
-    prop = OccupancyPriorProposal(dof)
-    ctx = _box_cloud()
-    lo = torch.tensor(LOW, dtype=torch.float64)
-    hi = torch.tensor(HIGH, dtype=torch.float64)
-    # Over the prior's whole box the mass is 1 (the fingertip centre never leaves it; x can, by 5 cm,
-    # so integrate x over the box grown by the fingertip offset).
-    grown_lo, grown_hi = lo - 0.05, hi + 0.05
-    p_box, est, se = _mass_in_box(prop, ctx, grown_lo, grown_hi, dof, n=40000)
-    assert p_box == 1.0
-    assert abs(est - 1.0) < 4 * se + 0.03, est  # + the normaliser's own Monte Carlo error (~2 %)
-    b = prop.sample(300, 5, ctx)
-    torch.testing.assert_close(b.log_q, prop.log_prob(b.h, ctx))
-    assert prop.name == "occupancy_prior" and (b.angle is not None) == (dof == 4)
-
-
-def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_high(tmp_path) -> None:
-    from bayesgrasp.data.proposals import MixtureProposal, OccupancyPriorProposal, RatioPosteriorProposal
-    from bayesgrasp.models import load_default_occupancy
-    from bayesgrasp.models import checkpoint
-    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
-    from bayesgrasp.planning.posterior import GraspModel
-
-    model = GraspModel(load_default_occupancy(), grasp_ratio_ensemble(6, 1, hidden=(16,), seed=4), 6)
-    with torch.no_grad():  # log r = 3 (z_scaled + 1) + b: prefers high grasps (input 2 = scaled x_z)
-        first, last = model.ratio.members[0].mlp[0], model.ratio.members[0].mlp[-1]
-        first.weight.zero_()
-        first.bias.zero_()
-        first.weight[0, 2], first.bias[0] = 1.0, 1.0
-        last.weight.zero_()
-        last.weight[0, 0] = 3.0
-    ctx = _box_cloud()
-    checkpoint.save(model, tmp_path / "m")
-    prop = RatioPosteriorProposal(str(tmp_path / "m"), dof=6, n_candidates=4096)
-    lo, hi = torch.tensor(LOW, dtype=torch.float64) - 0.05, torch.tensor(HIGH, dtype=torch.float64) + 0.05
-    p_box, est_mass, se = _mass_in_box(prop, ctx, lo, hi, 6, n=20000)
-    assert abs(est_mass - 1.0) < 4 * se + 0.03, est_mass  # Z_r is estimated, q integrates to 1
-    prior_z = OccupancyPriorProposal(6).sample(4000, 1, ctx).position[:, 2].mean()
-    post_z = prop.sample(4000, 1, ctx).position[:, 2].mean()
-    assert float(post_z) > float(prior_z) + 0.005, (float(post_z), float(prior_z))
-    mix = MixtureProposal([OccupancyPriorProposal(6), prop], [0.5, 0.5])
-    b = mix.sample(64, 0, ctx)
-    assert sorted(set(b.names)) == ["occupancy_prior", "posterior"] and len(b.names) == 64
-    torch.testing.assert_close(b.log_q, mix.log_prob(b.h, ctx))
-    with pytest.raises(ValueError, match="sha256"):
-        RatioPosteriorProposal(str(tmp_path / "m"), dof=6, sha256="0" * 64).sample(2, 0, ctx)
-    with pytest.raises(ValueError, match="6-DoF model"):
-        RatioPosteriorProposal(str(tmp_path / "m"), dof=4).sample(2, 0, ctx)
-
-
-def test_occupancy_prior_proposal_never_reuses_a_freed_contexts_prior() -> None:
-    """Regression: the per-context cache was keyed by id(ctx); a later scene's context allocated at a
-    freed one's address got the earlier scene's prior (wrong log_q in the dataset, order-dependent).
-    Contexts made and dropped in turn must each get their own prior. (The address reuse itself depends
-    on the allocator: it showed as tests/planning/test_training.py failing after tests/cli, w > 2.)"""
-    from bayesgrasp.data.proposals import OccupancyPriorProposal
-
-    base = _box_cloud()
-    clouds = [base.points + torch.tensor([dx, 0.0, 0.0], dtype=torch.float64) for dx in (0.0, 0.06, -0.06)]
-    obs = [{"points": p.numpy().astype("float32")} for p in clouds]
-    truth = []
-    for k, (p, o) in enumerate(zip(clouds, obs)):  # fresh proposals: each scene's own prior
-        ctx = ProposalContext(p, base.normals, o)
-        b = OccupancyPriorProposal(6, n_normalizer=4096).sample(200, k, ctx)
-        truth.append((b.h, b.log_q))
-        del ctx
-    prop = OccupancyPriorProposal(6, n_normalizer=4096)
-    for (p, o), (h, log_q) in zip(zip(clouds, obs), truth):
-        ctx = ProposalContext(p, base.normals, o)
-        torch.testing.assert_close(prop.log_prob(h, ctx), log_q)
-        # Holding the context in the cache also keeps its address from being reused while cached.
-        assert prop._cache is not None and prop._cache[0] is ctx
-        del ctx
+    spec = {"type": "mixture", "weights": [0.5, 0.5],
+            "components": [{"type": "custom", "name": "c1"}, {"type": "top_down"}]}
+    prop = build_proposal(spec, {"custom": builder})
+    assert isinstance(prop, MixtureProposal) and seen == [{"name": "c1"}]
+    assert [c.name for c in prop.components] == ["c1", "top_down"] and prop.dof == 4
+    with pytest.raises(ValueError, match="one of uniform.*custom"):
+        build_proposal({"type": "nope"}, {"custom": builder})
+    with pytest.raises(TypeError, match="not a Proposal"):
+        build_proposal({"type": "custom"}, {"custom": lambda spec: object()})
+    # The network-conditioned types are named, with where their builders are.
+    for kind in ("occupancy_prior", "posterior"):
+        with pytest.raises(ValueError, match="PROPOSAL_BUILDERS"):
+            build_proposal({"type": "mixture", "components": [{"type": kind, "dof": 6}]})

@@ -15,6 +15,7 @@ from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.models import load_default_occupancy
 from bayesgrasp.models import checkpoint
 from bayesgrasp.planning.posterior import GraspModel
+from bayesgrasp.planning.proposals import PROPOSAL_BUILDERS, build_proposal
 from bayesgrasp.planning.sequential import component_rates, round_config
 from bayesgrasp.planning.training import (
     GraspTrainingConfig,
@@ -36,9 +37,12 @@ def occupancy():
 @pytest.fixture(scope="module")
 def data6(tmp_path_factory):
     root = tmp_path_factory.mktemp("g6")
-    cfg = load_config("grasp6_packed")
-    run_generation(cfg, root / "train", n_scenes=3, grasps_per_scene=24, seed_offset=700, shard_size=3)
-    run_generation(cfg, root / "val", n_scenes=2, grasps_per_scene=24, seed_offset=800, shard_size=2)
+    cfg = load_config("grasp6_packed", builders=PROPOSAL_BUILDERS)
+    proposal = build_proposal(cfg["proposal"])
+    run_generation(cfg, root / "train", n_scenes=3, grasps_per_scene=24, seed_offset=700, shard_size=3,
+                   proposal=proposal)
+    run_generation(cfg, root / "val", n_scenes=2, grasps_per_scene=24, seed_offset=800, shard_size=2,
+                   proposal=proposal)
     return root
 
 
@@ -103,8 +107,10 @@ def test_posterior_round_records_components_and_a_normalised_density(data6, occu
     train = prepare_scenes(data6 / "train", occupancy)
     model, _ = train_grasp_model(train, occupancy, GraspTrainingConfig(**TINY))
     checkpoint.save(model, tmp_path / "m0")
-    cfg = round_config(load_config("grasp6_packed"), tmp_path / "m0", 6, n_candidates=512)
-    summary = run_generation(cfg, tmp_path / "r1", n_scenes=2, grasps_per_scene=16, seed_offset=900, shard_size=2)
+    base = load_config("grasp6_packed", builders=PROPOSAL_BUILDERS)
+    cfg = round_config(base, tmp_path / "m0", 6, n_candidates=512)
+    summary = run_generation(cfg, tmp_path / "r1", n_scenes=2, grasps_per_scene=16, seed_offset=900, shard_size=2,
+                             proposal=build_proposal(cfg["proposal"]))
     assert summary.grasps == 32
     rates = component_rates(tmp_path / "r1")
     assert set(rates) <= {"occupancy_prior", "posterior"} and sum(r["grasps"] for r in rates.values()) <= 32
@@ -112,9 +118,11 @@ def test_posterior_round_records_components_and_a_normalised_density(data6, occu
     pooled = prepare_scenes([data6 / "train", tmp_path / "r1"], occupancy)
     assert pooled.n_scenes == 5 and float(pooled.log_w.max()) <= math.log(2.0) + 1e-6
     with pytest.raises(ValueError, match="dof"):
-        round_config(load_config("grasp6_packed"), tmp_path / "m0", 4)
+        round_config(base, tmp_path / "m0", 4)
     with pytest.raises(FileNotFoundError):
-        round_config(load_config("grasp6_packed"), tmp_path / "missing", 6)
+        round_config(base, tmp_path / "missing", 6)
+    with pytest.raises(ValueError, match="PROPOSAL_BUILDERS"):  # the data layer does not build it alone
+        run_generation(cfg, tmp_path / "r2", n_scenes=1, grasps_per_scene=1, seed_offset=990)
 
 
 def test_cli_train_grasp_and_snre(data6, tmp_path):

@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from bayesgrasp.data.generation import load_config
     from bayesgrasp.data.parallel import run_generation
     from bayesgrasp.models import checkpoint
+    from bayesgrasp.planning.proposals import PROPOSAL_BUILDERS, build_proposal
     from bayesgrasp.planning.sequential import component_rates, round_config
     from bayesgrasp.planning.training import (
         GraspTrainingConfig,
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rounds < 1:
         raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     torch.set_num_threads(args.threads)
-    base = load_config(args.config)
+    base = load_config(args.config, builders=PROPOSAL_BUILDERS)
     dof = int(base["dof"])
     model_stem = args.model
     if not Path(str(model_stem) + ".pt").is_file():
@@ -99,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         summary = run_generation(cfg, data_dir, n_scenes=args.scenes, grasps_per_scene=args.grasps_per_scene,
                                  workers=args.workers, seed_offset=args.seed_offset + (t - 1) * args.scenes,
-                                 progress=lambda r, bar=bar: bar.update(r.counts["scenes"]))
+                                 progress=lambda r, bar=bar: bar.update(r.counts["scenes"]),
+                                 proposal=build_proposal(cfg["proposal"]))
         bar.close()
         gen_s = time.perf_counter() - t0
         rates = component_rates(data_dir)

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from bayesgrasp.data.proposals import GraspBatch, Proposal, ProposalContext, build_proposal
+from bayesgrasp.data.proposals import GraspBatch, Proposal, ProposalBuilder, ProposalContext, build_proposal
 from bayesgrasp.data.storage import write_shard
 from bayesgrasp.rng import torch_generator
 
@@ -73,6 +73,7 @@ __all__ = [
     "ShardResult",
     "load_config",
     "validate_config",
+    "check_proposal",
     "derive_seed",
     "generate_scene_data",
     "generate_shard",
@@ -123,12 +124,17 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any], top: bool = True) -> d
     return out
 
 
-def load_config(config: str | Path | Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def load_config(config: str | Path | Mapping[str, Any], overrides: Mapping[str, Any] | None = None, *,
+                builders: Mapping[str, ProposalBuilder] | None = None) -> dict[str, Any]:
     """A complete, validated generation configuration.
 
     Args:
         config: a shipped name (:data:`SHIPPED_CONFIGS`), a JSON file path, or a mapping.
         overrides: nested values merged on top (e.g. ``{"camera": {"scale": 0.1}}``).
+        builders: builders of the proposal types above the data layer, to validate a
+            proposal spec that holds them (:func:`validate_config`); the shipped
+            ``grasp*`` configs mix in ``occupancy_prior``
+            (``bayesgrasp.planning.proposals.PROPOSAL_BUILDERS`` builds it).
 
     Raises:
         ValueError: an unknown name, or a bad configuration; for a file the
@@ -164,7 +170,7 @@ def load_config(config: str | Path | Mapping[str, Any], overrides: Mapping[str, 
         cfg = _merge(_DEFAULTS, raw)
         if overrides:
             cfg = _merge(cfg, overrides)
-        validate_config(cfg)
+        validate_config(cfg, builders=builders)
     except (ValueError, TypeError, KeyError, AttributeError) as err:
         if source is None:
             raise
@@ -172,8 +178,13 @@ def load_config(config: str | Path | Mapping[str, Any], overrides: Mapping[str, 
     return cfg
 
 
-def validate_config(cfg: Mapping[str, Any]) -> None:
-    """Raise ValueError naming the first bad entry of a generation configuration."""
+def validate_config(cfg: Mapping[str, Any], *, builders: Mapping[str, ProposalBuilder] | None = None) -> None:
+    """Raise ValueError naming the first bad entry of a generation configuration.
+
+    The proposal spec is built (cheaply: networks load on first use) by
+    :func:`~bayesgrasp.data.proposals.build_proposal` with ``builders`` for the
+    types above the data layer, and checked against the configuration.
+    """
     unknown = sorted(set(cfg) - set(_DEFAULTS))
     if unknown:
         raise ValueError(f"config has unknown keys {unknown}; known: {sorted(_DEFAULTS)}")
@@ -208,11 +219,7 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
                                                and int(views.get("random", 0)) >= 1)):
         raise ValueError(f"config views must be 'side', 'benchmark' or {{'random': n}}, got {views!r}")
     _intrinsics(cfg["camera"])
-    prop = build_proposal(cfg["proposal"])
-    if prop.dof != cfg["dof"]:
-        raise ValueError(f"config proposal has dof {prop.dof} but config dof is {cfg['dof']}")
-    if prop.needs_context and not cfg["point_cloud"]:
-        raise ValueError("config proposal needs surface points: set point_cloud")
+    check_proposal(cfg, build_proposal(cfg["proposal"], builders))
     occ = cfg["occupancy"]
     if occ is not None:
         if int(occ.get("n_points", 0)) < 1:
@@ -227,6 +234,18 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     if pc is not None and pc.get("table", "estimate") not in ("estimate", "known"):
         raise ValueError(f"config point_cloud.table must be 'estimate' (fit each view's table and correct its "
                          f"depth scale, as the planner does) or 'known', got {pc.get('table')!r}")
+
+
+def check_proposal(cfg: Mapping[str, Any], proposal: Proposal) -> Proposal:
+    """Raise unless ``proposal`` is a :class:`Proposal` that fits ``cfg`` (its dof; a point cloud
+    configured when it needs surface points); returns it."""
+    if not isinstance(proposal, Proposal):
+        raise TypeError(f"proposal must be a bayesgrasp.data.proposals.Proposal, got {type(proposal).__name__}")
+    if proposal.dof != cfg["dof"]:
+        raise ValueError(f"config proposal has dof {proposal.dof} but config dof is {cfg['dof']}")
+    if proposal.needs_context and not cfg["point_cloud"]:
+        raise ValueError("config proposal needs surface points: set point_cloud")
+    return proposal
 
 
 def _intrinsics(cam: Mapping[str, Any]):
@@ -426,7 +445,10 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
         cfg: a configuration from :func:`load_config`.
         seed: scene seed (int >= 0).
         grasps_per_scene: grasps to propose and label (>= 0).
-        proposal: overrides ``cfg["proposal"]`` (e.g. a :class:`PosteriorProposal`).
+        proposal: the proposal ``cfg["proposal"]`` describes, built by the caller (needed for
+            the types above the data layer, e.g. ``bayesgrasp.planning.proposals.build_proposal``),
+            or any other :class:`Proposal` (e.g. a :class:`PosteriorProposal`); None: built here
+            from the spec.
         objects: the ObjectSet (default: resolved from ``cfg["scene"]["objects"]``).
     """
     from bayesgrasp.perception import fuse_views
@@ -573,7 +595,8 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
         cfg: a configuration (see :func:`load_config`).
         seeds: ``(first, stop)`` seed range, ``0 <= first < stop``.
         grasps_per_scene: grasps labelled per scene.
-        proposal: overrides the configured proposal.
+        proposal: the proposal to draw from (as for :func:`generate_scene_data`); None: built
+            from ``cfg["proposal"]``.
         progress: called ``progress(scenes_done, grasps_done)`` after each scene.
     """
     first, stop = (int(s) for s in seeds)
@@ -582,7 +605,7 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
     from bayesgrasp.sim import get_object_set
 
     objects = get_object_set(cfg["scene"]["objects"])
-    prop = build_proposal(cfg["proposal"]) if proposal is None else proposal
+    prop = build_proposal(cfg["proposal"]) if proposal is None else check_proposal(cfg, proposal)
     scenes: list[SceneData] = []
     for s in range(first, stop):
         scenes.append(generate_scene_data(cfg, s, grasps_per_scene, prop, objects))

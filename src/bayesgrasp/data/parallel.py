@@ -56,6 +56,7 @@ from typing import Any
 
 from bayesgrasp.data.generation import (
     ShardResult,
+    check_proposal,
     generate_shard,
     positive_rate,
     reason_names,
@@ -63,6 +64,7 @@ from bayesgrasp.data.generation import (
     write_generated_shard,
 )
 from bayesgrasp.data.lock import LOCK_FILENAME, FolderLock, lock_summary, pid_alive
+from bayesgrasp.data.proposals import Proposal, build_proposal
 from bayesgrasp.data.storage import Manifest, ShardRecord
 
 __all__ = ["BACKENDS", "GenerationSummary", "plan_missing", "plan_shards", "run_generation", "dataset_config"]
@@ -154,17 +156,18 @@ class GenerationSummary:
         return self.generated_grasps / self.wall_s if self.wall_s > 0 else float("nan")
 
 
-def _local_task(cfg: dict[str, Any], seeds: tuple[int, int], grasps_per_scene: int, folder: str) -> ShardResult:
+def _local_task(cfg: dict[str, Any], seeds: tuple[int, int], grasps_per_scene: int, folder: str,
+                proposal: Proposal) -> ShardResult:
     # Runs in a worker: generate, write (one writer per shard), return only the small parts.
     torch_threads()
-    result = write_generated_shard(folder, generate_shard(cfg, seeds, grasps_per_scene))
+    result = write_generated_shard(folder, generate_shard(cfg, seeds, grasps_per_scene, proposal))
     result.arrays = {}
     return result
 
 
-def _ray_task(cfg: dict[str, Any], seeds: tuple[int, int], grasps_per_scene: int) -> ShardResult:
+def _ray_task(cfg: dict[str, Any], seeds: tuple[int, int], grasps_per_scene: int, proposal: Proposal) -> ShardResult:
     torch_threads()
-    return generate_shard(cfg, seeds, grasps_per_scene)
+    return generate_shard(cfg, seeds, grasps_per_scene, proposal)
 
 
 def torch_threads() -> None:
@@ -186,6 +189,7 @@ def run_generation(
     backend: str = "local",
     address: str | None = None,
     progress: Callable[[ShardResult], None] | None = None,
+    proposal: Proposal | None = None,
 ) -> GenerationSummary:
     """Generate, resume or grow a dataset folder (holding its lock while it runs).
 
@@ -201,6 +205,11 @@ def run_generation(
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``backend="ray"``); None = local Ray.
         progress: called with each finished :class:`ShardResult` (arrays dropped).
+        proposal: the :class:`~bayesgrasp.data.proposals.Proposal` ``cfg["proposal"]``
+            describes (the manifest records the spec), built by the caller: needed when the
+            spec holds types above the data layer (``bayesgrasp.planning.proposals.build_proposal``
+            builds any spec); None builds it from the spec here.  It is sent to every worker
+            (pickled: proposals load their networks there, on first use).
 
     Raises:
         ValueError: bad arguments; ``out`` holds a dataset of another configuration, more
@@ -216,13 +225,14 @@ def run_generation(
     if isinstance(grasps_per_scene, bool) or not isinstance(grasps_per_scene, int) or grasps_per_scene < 0:
         raise ValueError(f"grasps_per_scene must be an integer >= 0, got {grasps_per_scene!r}")
     plan_shards(n_scenes, shard_size, seed_offset)  # validates the arguments
+    prop = check_proposal(cfg, build_proposal(cfg["proposal"]) if proposal is None else proposal)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     cfg = dict(cfg)
     with FolderLock(folder) as lock:
         return _run_locked(cfg, folder, lock, t0, n_scenes=n_scenes, grasps_per_scene=grasps_per_scene,
                            workers=workers, seed_offset=seed_offset, shard_size=shard_size, backend=backend,
-                           address=address, progress=progress)
+                           address=address, progress=progress, proposal=prop)
 
 
 _SHARD_NAME = re.compile(r"shard-(\d{10})-(\d{10})\.h5")
@@ -281,7 +291,8 @@ def _clear_debris(folder: Path, manifest: Manifest, planned: list[tuple[int, int
 
 def _run_locked(cfg: dict[str, Any], folder: Path, lock: FolderLock, t0: float, *, n_scenes: int,
                 grasps_per_scene: int, workers: int, seed_offset: int, shard_size: int, backend: str,
-                address: str | None, progress: Callable[[ShardResult], None] | None) -> GenerationSummary:
+                address: str | None, progress: Callable[[ShardResult], None] | None,
+                proposal: Proposal) -> GenerationSummary:
     manifest = Manifest.load_or_create(folder, dataset_config(cfg, grasps_per_scene, shard_size, seed_offset))
     _check_not_shrinking(manifest, folder, n_scenes, seed_offset)
     todo: list[tuple[int, int]] = []
@@ -318,12 +329,12 @@ def _run_locked(cfg: dict[str, Any], folder: Path, lock: FolderLock, t0: float, 
     manifest.save(folder)
     if todo:
         if backend == "ray":
-            _run_ray(cfg, todo, grasps_per_scene, folder, address, landed)
+            _run_ray(cfg, todo, grasps_per_scene, folder, address, landed, proposal)
         elif workers == 1:
             for seeds in todo:
-                landed(write_generated_shard(folder, generate_shard(cfg, seeds, grasps_per_scene)))
+                landed(write_generated_shard(folder, generate_shard(cfg, seeds, grasps_per_scene, proposal)))
         else:
-            _run_local(cfg, todo, grasps_per_scene, folder, workers, landed)
+            _run_local(cfg, todo, grasps_per_scene, folder, workers, landed, proposal)
     totals = manifest.totals()
     names = reason_names()
     return GenerationSummary(
@@ -348,13 +359,13 @@ def _update_summary(manifest: Manifest) -> None:
 
 
 def _run_local(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene: int, folder: Path,
-               workers: int, landed: Callable[[ShardResult], None]) -> None:
+               workers: int, landed: Callable[[ShardResult], None], proposal: Proposal) -> None:
     ctx = multiprocessing.get_context("spawn")
     env_threads = os.environ.get("OMP_NUM_THREADS")
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the spawned workers
     try:
         with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = [pool.submit(_local_task, cfg, seeds, grasps_per_scene, str(folder)) for seeds in todo]
+            futures = [pool.submit(_local_task, cfg, seeds, grasps_per_scene, str(folder), proposal) for seeds in todo]
             for fut in cf.as_completed(futures):
                 landed(fut.result())
     finally:
@@ -365,7 +376,7 @@ def _run_local(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scen
 
 
 def _run_ray(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene: int, folder: Path,
-             address: str | None, landed: Callable[[ShardResult], None]) -> None:
+             address: str | None, landed: Callable[[ShardResult], None], proposal: Proposal) -> None:
     try:
         import ray
     except ImportError as err:  # pragma: no cover - depends on the optional extra
@@ -376,7 +387,7 @@ def _run_ray(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene:
         started = True
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
-        pending = {task.remote(cfg, seeds, grasps_per_scene): seeds for seeds in todo}
+        pending = {task.remote(cfg, seeds, grasps_per_scene, proposal): seeds for seeds in todo}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:

@@ -32,6 +32,12 @@ same rotation; every proposal here gives both the same density.
 R^3 x S^1 (arc length, total ``2 pi``); the pose is still reported as
 position + quat_xyzw (``top_down_angle_to_quat_xyzw``) and the angle kept.
 Densities of different ``dof`` live on different spaces and never mix.
+
+Proposals that condition on a scene through networks (the planner's occupancy
+prior, a trained model's posterior) live above this layer, in
+:mod:`bayesgrasp.planning.proposals`; they implement :class:`Proposal` and are
+injected (``proposal=`` of the generation functions), or built from their specs
+by the ``builders`` passed to :func:`build_proposal` (``PROPOSAL_BUILDERS`` there).
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -63,18 +69,19 @@ from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
     "LOG_SO3_TO_S3",
+    "DATA_PROPOSAL_TYPES",
     "GraspBatch",
     "MixtureProposal",
-    "OccupancyPriorProposal",
     "PosteriorProposal",
     "PriorProposal",
     "Proposal",
+    "ProposalBuilder",
     "ProposalContext",
-    "RatioPosteriorProposal",
     "SurfaceNormalProposal",
     "TopDownProposal",
     "TopDownSurfaceProposal",
     "build_proposal",
+    "check_count",
     "uniform_prior",
 ]
 
@@ -153,7 +160,8 @@ class ProposalContext:
             raise ValueError("normals must be unit vectors")
 
 
-def _check_n(n: object) -> int:
+def check_count(n: object) -> int:
+    """The number of grasps a proposal is asked for, as an int (raises ValueError unless an integer >= 0)."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ValueError(f"n must be an integer >= 0, got {n!r}")
     return int(n)
@@ -233,7 +241,7 @@ class PriorProposal(Proposal):
         self.name = name
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         g = torch_generator(generator)
         h = self.distribution.sample((n,), generator=g).to(torch.float64)
         q = h[:, 3:] / h[:, 3:].norm(dim=-1, keepdim=True)
@@ -259,7 +267,7 @@ class TopDownProposal(Proposal):
         self.name = name
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         g = torch_generator(generator)
         pos = self.box.sample((n,), generator=g).to(torch.float64)
         angle = (torch.rand(n, generator=g, dtype=torch.float64) * 2.0 - 1.0) * math.pi
@@ -356,7 +364,7 @@ class SurfaceNormalProposal(Proposal):
         return ctx.points[::stride], ctx.normals[::stride]
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         g = torch_generator(generator)
         P, N = self._points(context)
         i = torch.randint(P.shape[0], (n,), generator=g)
@@ -424,7 +432,7 @@ class MixtureProposal(Proposal):
         self.name = name
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         g = torch_generator(generator)
         k = torch.multinomial(self.weights, n, replacement=True, generator=g) if n else torch.zeros(0, dtype=torch.long)
         counts = torch.bincount(k, minlength=len(self.components)).tolist()
@@ -472,7 +480,7 @@ class PosteriorProposal(Proposal):
         return self.posterior(self._context(context)) if self.conditional else self.posterior
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         post = self._resolve(context)
         h = torch.as_tensor(post.sample(n, torch_generator(generator)), dtype=torch.float64)
         h = self._check_h(h)
@@ -531,7 +539,7 @@ class TopDownSurfaceProposal(Proposal):
         return P[::stride]
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
+        n = check_count(n)
         g = torch_generator(generator)
         P = self._points(context)
         i = torch.randint(P.shape[0], (n,), generator=g)
@@ -560,260 +568,38 @@ class TopDownSurfaceProposal(Proposal):
         return torch.cat(out)
 
 
-def _to_prior_form(h: torch.Tensor, dof: int) -> torch.Tensor:
-    """Proposal h (n, 4) position + angle -> the priors' (n, 5) position + (cos, sin); 6-DoF unchanged."""
-    if dof == 6:
-        return h
-    a = h[:, 3]
-    return torch.cat([h[:, :3], torch.cos(a)[:, None], torch.sin(a)[:, None]], dim=-1)
-
-
-def _batch_from_prior_form(hp: torch.Tensor, dof: int, log_prob: Any) -> GraspBatch:
-    """Draws in the priors' form (n, 5 | 7) -> a GraspBatch with ``log_q = log_prob(h)`` of the proposal's h."""
-    if dof == 6:
-        q = hp[:, 3:] / hp[:, 3:].norm(dim=-1, keepdim=True)
-        h = torch.cat([hp[:, :3], q], dim=-1)
-        return GraspBatch(h[:, :3].contiguous(), q.contiguous(), None, log_prob(h))
-    angle = torch.atan2(hp[:, 4], hp[:, 3])
-    h = torch.cat([hp[:, :3], angle[:, None]], dim=-1)
-    return GraspBatch(h[:, :3].contiguous(), top_down_angle_to_quat_xyzw(angle), angle, log_prob(h))
-
-
-class OccupancyPriorProposal(Proposal):
-    """The planner's own prior p(h | o = 1, P) as a proposal (the seed's p_0), normalised.
-
-    The scene's observed point cloud (``context.observation["points"]``, the
-    noisy cloud the planner conditions on) is encoded by an occupancy network
-    (default: the shipped one), and grasps are drawn exactly (rejection) from
-    :class:`~bayesgrasp.distributions.occupancy_prior.OccupancyGraspPrior`.
-    ``log_q`` includes ``-log Z`` with Z estimated by Monte Carlo from
-    ``n_normalizer`` uniform points (seeded by ``normalizer_seed``, so the
-    recorded density is a deterministic function of the scene); its relative
-    standard error is about ``sqrt((1 - Z) / (n Z))`` (~2 % for Z = 0.1 and
-    n = 2^15).  Mix it with a heuristic to keep importance weights to the
-    prior bounded (by ``1 / w_prior``).
-
-    Args:
-        dof: 4 (R^3 x S^1, h stored as position + angle) or 6.
-        low, high: the prior's box for the fingertip centre (m).
-        fingertip_offset: d of c(h) = x + d R e_z.
-        network: an occupancy network (``encode``, ``log_occupancy``); None
-            loads :func:`~bayesgrasp.models.load_default_occupancy` on first use.
-    """
-
-    needs_context = True
-
-    def __init__(self, dof: int = 6, *, low: Sequence[float] | None = None, high: Sequence[float] | None = None,
-                 fingertip_offset: float | None = None, n_normalizer: int = 32768, normalizer_seed: int = 0,
-                 network: Any | None = None, name: str = "occupancy_prior") -> None:
-        from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET
-        from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW
-
-        if dof not in (4, 6):
-            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
-        if isinstance(n_normalizer, bool) or not isinstance(n_normalizer, int) or n_normalizer < 2:
-            raise ValueError(f"n_normalizer must be an int >= 2, got {n_normalizer!r}")
-        self.dof = dof
-        self.low = tuple(CROP_LOW if low is None else low)
-        self.high = tuple(CROP_HIGH if high is None else high)
-        _box(self.low, self.high)
-        self.fingertip_offset = PANDA_FINGERTIP_OFFSET if fingertip_offset is None else float(fingertip_offset)
-        self.n_normalizer, self.normalizer_seed = n_normalizer, int(normalizer_seed)
-        self.network = network
-        self.name = name
-        self._cache: tuple[int, Any] | None = None
-
-    def prior(self, context: ProposalContext | None) -> Any:
-        """The normalised OccupancyGraspPrior of this context (built once per context)."""
-        from bayesgrasp.distributions.occupancy_prior import (
-            OccupancyGraspPrior,
-            OccupancyPointPrior,
-            network_log_occupancy,
-        )
-
-        ctx = self._context(context)
-        # Keyed by the context object itself (held, so its id cannot be reused by a later
-        # context: an id()-keyed cache handed one scene's prior to another scene's context).
-        if self._cache is not None and self._cache[0] is ctx:
-            return self._cache[1]
-        points = ctx.observation.get("points")
-        if points is None:
-            raise ValueError("the occupancy_prior proposal needs the observed point cloud (config point_cloud)")
-        if self.network is None:
-            from bayesgrasp.models import load_default_occupancy
-
-            self.network = load_default_occupancy()
-        net = self.network
-        dtype = next(net.parameters()).dtype
-        with torch.no_grad():
-            planes = net.encode(torch.as_tensor(np.asarray(points), dtype=dtype)[None])
-        point_prior = OccupancyPointPrior(network_log_occupancy(net, planes), self.low, self.high)
-        est = point_prior.estimate_log_normalizer(self.n_normalizer, generator=self.normalizer_seed)
-        prior = OccupancyGraspPrior(point_prior.with_log_normalizer(min(est.log_z, 0.0)), self.dof,
-                                    fingertip_offset=self.fingertip_offset)
-        self._cache = (ctx, prior)
-        return prior
-
-    def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
-        return _to_prior_form(h, self.dof)
-
-    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
-        g = torch_generator(generator)
-        prior = self.prior(context)
-        with torch.no_grad():
-            hp = prior.sample((n,), generator=g).to(torch.float64)
-        return _batch_from_prior_form(hp, self.dof, lambda h: self.log_prob(h, context))
-
-    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
-        h = self._check_h(h)
-        prior = self.prior(context)
-        with torch.no_grad():
-            return prior.log_prob(self._to_prior_h(h)).to(torch.float64)
-
-
-class RatioPosteriorProposal(Proposal):
-    """A trained model's posterior q(h) = r(S = 1 | h, obs) p(h | o = 1, P) / Z_r (the seed's SNRE rounds).
-
-    ``model`` is a :class:`~bayesgrasp.planning.posterior.GraspModel` (or the
-    stem of its checkpoint, loaded lazily in the worker that needs it and
-    checked against ``sha256`` when given).  Per scene, the prior is the
-    normalised occupancy grasp prior of :class:`OccupancyPriorProposal` built
-    from the model's own occupancy network, and
-
-    - ``Z_r = E_p[r(S = 1 | h, obs)]`` is estimated once from ``n_candidates``
-      prior draws seeded by ``normalizer_seed`` (so ``log_prob`` is a
-      deterministic function of the scene; Z_r = 1 for a calibrated ratio);
-    - draws are sampling-importance-resampling: ``n_candidates`` fresh prior
-      draws, resampled with replacement in proportion to r.  SIR's draws
-      follow q exactly only as ``n_candidates`` grows (for finite pools they
-      are slightly closer to the prior); the recorded ``log_q`` is q's
-      density.  Mix this proposal with the prior (``occupancy_prior``) so the
-      importance weights stay bounded (``w <= 1 / w_prior``) whatever the
-      ratio does.
-    """
-
-    needs_context = True
-
-    def __init__(self, model: Any, *, dof: int | None = None, sha256: str | None = None, n_candidates: int = 8192,
-                 normalizer_seed: int = 0, n_normalizer: int = 32768, name: str = "posterior") -> None:
-        if isinstance(n_candidates, bool) or not isinstance(n_candidates, int) or n_candidates < 2:
-            raise ValueError(f"n_candidates must be an int >= 2, got {n_candidates!r}")
-        if isinstance(model, (str, bytes)) or hasattr(model, "__fspath__"):
-            from pathlib import Path
-
-            self._stem, self._model = str(Path(model)), None
-            if dof is None:
-                raise ValueError("dof is needed when the model is given as a checkpoint path")
-        else:
-            if not (hasattr(model, "ratio") and hasattr(model, "occupancy") and hasattr(model, "dof")):
-                raise TypeError(f"model must be a GraspModel or a checkpoint stem, got {type(model).__name__}")
-            self._stem, self._model = None, model
-            if dof is not None and dof != model.dof:
-                raise ValueError(f"dof {dof} differs from the model's {model.dof}")
-            dof = model.dof
-        if dof not in (4, 6):
-            raise ValueError(f"dof must be 4 or 6, got {dof!r}")
-        self.dof, self.sha256, self.n_candidates = dof, sha256, n_candidates
-        self.normalizer_seed, self.n_normalizer, self.name = int(normalizer_seed), n_normalizer, name
-        self._prior_prop: OccupancyPriorProposal | None = None
-        self._cache: tuple[int, Any, torch.Tensor, float] | None = None
-
-    @property
-    def model(self) -> Any:
-        if self._model is None:
-            import hashlib
-
-            from bayesgrasp.models import checkpoint
-
-            if self.sha256 is not None:
-                from pathlib import Path
-
-                digest = hashlib.sha256(Path(self._stem + ".pt").read_bytes()).hexdigest()
-                if digest != self.sha256:
-                    raise ValueError(f"{self._stem}.pt has sha256 {digest}, the proposal expects {self.sha256}")
-            model = checkpoint.load(self._stem).eval()
-            if getattr(model, "dof", None) != self.dof:
-                raise ValueError(f"{self._stem} is a {getattr(model, 'dof', '?')}-DoF model, the proposal is {self.dof}-DoF")
-            self._model = model
-        return self._model
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state["_cache"] = None
-        if state["_stem"] is not None:
-            state["_model"] = None  # workers load it themselves
-        return state
-
-    def _scene(self, context: ProposalContext | None) -> tuple[Any, torch.Tensor, float]:
-        from bayesgrasp.nre.grasp_estimators import planes_to_tensor
-
-        ctx = self._context(context)
-        # Keyed by the context object itself (held, so its id cannot be reused by a later
-        # context: an id()-keyed cache handed one scene's prior to another scene's context).
-        if self._cache is not None and self._cache[0] is ctx:
-            return self._cache[1:]
-        model = self.model
-        if self._prior_prop is None:
-            self._prior_prop = OccupancyPriorProposal(self.dof, n_normalizer=self.n_normalizer, network=model.occupancy,
-                                                      fingertip_offset=model.fingertip_offset,
-                                                      low=model.prior_low, high=model.prior_high)
-        prior = self._prior_prop.prior(ctx)
-        dtype = next(model.occupancy.parameters()).dtype
-        points = torch.as_tensor(np.asarray(ctx.observation["points"]), dtype=dtype)
-        with torch.no_grad():
-            x_emb = model.ratio.embed_x(planes_to_tensor(model.occupancy.encode(points[None])))[0]
-            pool = prior.sample((self.n_candidates,), generator=self.normalizer_seed)
-            log_z = float(torch.logsumexp(self._log_r_prior_form(pool, x_emb), 0) - math.log(self.n_candidates))
-        self._cache = (ctx, prior, x_emb, log_z)
-        return prior, x_emb, log_z
-
-    def _log_r_prior_form(self, hp: torch.Tensor, x_emb: torch.Tensor) -> torch.Tensor:
-        model = self.model
-        dtype = next(model.ratio.parameters()).dtype
-        theta = hp.to(dtype)
-        if getattr(model, "labelled", True):  # theta = [h, S = 1]
-            theta = torch.cat([theta, torch.ones(hp.shape[0], 1, dtype=dtype)], dim=-1)
-        return model.ratio.forward_embedded(theta, x_emb).to(torch.float64)
-
-    def _to_prior_h(self, h: torch.Tensor) -> torch.Tensor:
-        return _to_prior_form(h, self.dof)
-
-    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        n = _check_n(n)
-        g = torch_generator(generator)
-        prior, x_emb, _ = self._scene(context)
-        with torch.no_grad():
-            pool = prior.sample((self.n_candidates,), generator=g).to(torch.float64)
-            logits = self._log_r_prior_form(pool, x_emb)
-            idx = torch.multinomial(torch.softmax(logits, 0), n, replacement=True, generator=g) if n else \
-                torch.zeros(0, dtype=torch.long)
-        hp = pool[idx]
-        return _batch_from_prior_form(hp, self.dof, lambda h: self.log_prob(h, context))
-
-    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
-        h = self._check_h(h)
-        prior, x_emb, log_z = self._scene(context)
-        hp = self._to_prior_h(h)
-        with torch.no_grad():
-            return (prior.log_prob(hp).to(torch.float64) + self._log_r_prior_form(hp, x_emb) - log_z)
-
-
 def top_down_angle(quat_xyzw: torch.Tensor) -> torch.Tensor:
     """The S^1 angle (n,) of top-down grasp quaternions (n, 4)."""
     return quat_xyzw_to_top_down_angle(quat_xyzw)
 
 
-def build_proposal(spec: Mapping[str, Any]) -> Proposal:
+#: Proposal types :func:`build_proposal` builds by itself.
+DATA_PROPOSAL_TYPES = ("uniform", "top_down", "surface", "top_down_surface", "mixture")
+
+
+class ProposalBuilder(Protocol):
+    """Builds a proposal type defined above the data layer from its spec (``"type"`` removed, ``"name"`` kept)."""
+
+    def __call__(self, spec: Mapping[str, Any]) -> Proposal: ...
+
+
+def build_proposal(spec: Mapping[str, Any], builders: Mapping[str, ProposalBuilder] | None = None) -> Proposal:
     """A proposal from its JSON description (generation configs).
 
     ``{"type": "uniform", "low": [..], "high": [..]}``,
     ``{"type": "top_down", "low", "high"}``,
     ``{"type": "surface", "kappa", "sigma", "standoff_min", "standoff_max", "max_points"}``,
     ``{"type": "top_down_surface", "sigma", "standoff_min", "standoff_max", "min_normal_z"}`` (4-DoF),
-    ``{"type": "occupancy_prior", "dof", "low", "high", "n_normalizer"}`` (the shipped occupancy network),
-    ``{"type": "posterior", "model": STEM, "dof", "sha256", "n_candidates"}`` (a trained GraspModel's posterior),
-    ``{"type": "mixture", "components": [spec, ...], "weights": [..]}``.
+    ``{"type": "mixture", "components": [spec, ...], "weights": [..]}``; any spec may add ``"name"``.
+
+    Args:
+        spec: the description.
+        builders: type -> builder of the types this layer does not build (mixture
+            components included), e.g. ``bayesgrasp.planning.proposals.PROPOSAL_BUILDERS``
+            for ``occupancy_prior`` and ``posterior``.
+
+    Raises:
+        ValueError: an unknown type (or one no builder was given for), unknown keys.
     """
     if not isinstance(spec, Mapping):
         raise TypeError(f"proposal spec must be a mapping, got {type(spec).__name__}")
@@ -821,6 +607,7 @@ def build_proposal(spec: Mapping[str, Any]) -> Proposal:
     kind = spec.pop("type", None)
     name = spec.pop("name", None)
     kw = {"name": name} if name else {}
+    extra = dict(builders or {})
     if kind == "uniform":
         low, high = spec.pop("low", DEFAULT_LOW), spec.pop("high", DEFAULT_HIGH)
         out: Proposal = PriorProposal(uniform_prior(low, high), **kw)
@@ -832,17 +619,20 @@ def build_proposal(spec: Mapping[str, Any]) -> Proposal:
     elif kind == "top_down_surface":
         out = TopDownSurfaceProposal(**spec, **kw)
         spec = {}
-    elif kind == "occupancy_prior":
-        out = OccupancyPriorProposal(**spec, **kw)
-        spec = {}
-    elif kind == "posterior":
-        out = RatioPosteriorProposal(spec.pop("model"), **spec, **kw)
-        spec = {}
     elif kind == "mixture":
-        comps = [build_proposal(c) for c in spec.pop("components", [])]
+        comps = [build_proposal(c, builders) for c in spec.pop("components", [])]
         out = MixtureProposal(comps, spec.pop("weights", None), **kw)
+    elif isinstance(kind, str) and kind in extra:
+        out = extra[kind]({**spec, **kw})
+        if not isinstance(out, Proposal):
+            raise TypeError(f"the builder of proposal type {kind!r} returned {type(out).__name__}, not a Proposal")
+        spec = {}
+    elif kind in ("occupancy_prior", "posterior"):
+        raise ValueError(f"proposal type {kind!r} conditions on networks and is built above the data layer: "
+                         "pass builders=bayesgrasp.planning.proposals.PROPOSAL_BUILDERS (or the built proposal)")
     else:
-        raise ValueError(f"proposal type must be one of uniform, top_down, surface, top_down_surface, occupancy_prior, posterior, mixture; got {kind!r}")
+        known = ", ".join(DATA_PROPOSAL_TYPES + tuple(sorted(set(extra) - set(DATA_PROPOSAL_TYPES))))
+        raise ValueError(f"proposal type must be one of {known}; got {kind!r}")
     if spec:
         raise ValueError(f"unknown keys in the {kind} proposal spec: {sorted(spec)}")
     return out

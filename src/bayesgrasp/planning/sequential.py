@@ -6,8 +6,10 @@ it.  Round t >= 1:
 
 1. generate new scenes whose grasps come from the mixture
    ``0.5 p_0(h | o, P) + 0.5 p_{t-1}(h | S = 1, o, P)`` (:func:`round_config`:
-   the posterior of round t-1's model, :class:`~bayesgrasp.data.proposals.RatioPosteriorProposal`,
-   referenced by checkpoint path and sha256 so the dataset's manifest pins it);
+   the posterior of round t-1's model, :class:`~bayesgrasp.planning.proposals.RatioPosteriorProposal`,
+   referenced by checkpoint path and sha256 so the dataset's manifest pins it; the spec's
+   proposal is built by :func:`~bayesgrasp.planning.proposals.build_proposal` and injected into
+   :func:`~bayesgrasp.data.parallel.run_generation`);
 2. retrain on the pooled data of rounds 0..t.  Every row carries its
    proposal density, so the importance weights to the stated prior make the
    pool one dataset (the seed instead trains each round on its own round's

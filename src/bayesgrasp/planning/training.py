@@ -9,7 +9,7 @@ Pipeline (the seed's Ch. 9-10, with the proposal correction):
    estimator's h (4-DoF angle -> (cos a, sin a)) and computes each row's
    importance log-weight ``log w = log p(h | o = 1, P) - log q(h | obs)``
    to the stated prior (the occupancy grasp prior, normalised per scene
-   exactly as :class:`~bayesgrasp.data.proposals.OccupancyPriorProposal`
+   exactly as :class:`~bayesgrasp.planning.proposals.OccupancyPriorProposal`
    normalises it, so prior-drawn rows of a mixture get ``w <= 1 / w_prior``);
 2. :func:`train_grasp_model` fits K :class:`~bayesgrasp.nre.grasp_estimators.GraspRatioEstimator`
    members with an NRE loss, each with its own initial weights and batch
@@ -62,12 +62,13 @@ import torch
 import torch.nn.functional as F
 
 from bayesgrasp.data.dataset import GraspDataset
-from bayesgrasp.data.proposals import OccupancyPriorProposal, ProposalContext
+from bayesgrasp.data.proposals import ProposalContext
 from bayesgrasp.geometry.rotations import quat_xyzw_multiply
 from bayesgrasp.nre.ensembles import RatioEnsemble
 from bayesgrasp.nre.grasp_estimators import GraspRatioEstimator, planes_to_tensor
 from bayesgrasp.nre.losses import LabelledNRELoss
 from bayesgrasp.planning.posterior import GraspModel
+from bayesgrasp.planning.proposals import OccupancyPriorProposal
 
 __all__ = ["GraspTrainingConfig", "SceneTensors", "grasp_loss", "positive_loss", "prepare_scenes", "train_grasp_model"]
 
