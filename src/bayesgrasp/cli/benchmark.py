@@ -12,11 +12,12 @@ folders side by side with the published figures
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from bayesgrasp.planning.posterior import GraspModel
@@ -54,12 +55,15 @@ def load_grasp_model(dof: int, stem: str | os.PathLike[str] | None = None, *, op
     return load(dof, stem, option=option)
 
 
-def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None) -> Callable[[int], object]:
+def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None,
+                         plan_options: dict[str, Any] | None = None) -> Callable[[int], object]:
     """``round_seed -> planner`` for the CLI's planner ``name`` (heavy models are loaded once).
 
     Args:
         name: one of :data:`PLANNERS`.
         model: checkpoint stem of the grasp model for map4 / map6 (default the shipped one).
+        plan_options: map4 / map6: keyword options of :func:`bayesgrasp.planning.plan`
+            (e.g. ``{"steps": 25}``, ``{"prior_sampler": "rejection"}``).
 
     Raises:
         ValueError: unknown planner, one that is not available, or ``model`` with a planner that takes none.
@@ -69,11 +73,15 @@ def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None)
         raise ValueError(UNAVAILABLE[name])
     if model is not None and name not in ("map4", "map6"):
         raise ValueError(f"--model only applies to map4 / map6, not --planner {name}")
+    if plan_options and name not in ("map4", "map6"):
+        raise ValueError(f"--plan-options only applies to map4 / map6, not --planner {name}")
     if name in ("map4", "map6"):
         from bayesgrasp.benchmark.map_planner import MAPPlanner
 
         grasp_model = load_grasp_model(int(name[-1]), model)
-        return lambda seed: MAPPlanner(grasp_model, seed=seed)
+        options = dict(plan_options or {})
+        MAPPlanner(grasp_model, seed=0, **options)  # refuses unknown options before any round runs
+        return lambda seed: MAPPlanner(grasp_model, seed=seed, **options)
     if name == "vgn":
         from bayesgrasp.benchmark.vgn import VGNPlanner
 
@@ -128,6 +136,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="render at this fraction of 640x480 (default 1.0, the protocol)")
     p.add_argument("--model", default=None, metavar="STEM",
                    help="map4 / map6: grasp model checkpoint stem (STEM.pt + STEM.json; default the shipped model)")
+    p.add_argument("--plan-options", default=None, metavar="JSON",
+                   help='map4 / map6: options of bayesgrasp.planning.plan as a JSON object, e.g. \'{"steps": 25}\' '
+                        "(default: plan's defaults)")
     p.add_argument("--arm", choices=("panda", "ur5"), default=None,
                    help="execute every grasp through this arm (IK, an OMPL path, position control) instead of the "
                         "free-floating hand; failures are split into unreachable / no path / grasp failed in OUT/arm.csv")
@@ -164,7 +175,15 @@ def run(args: argparse.Namespace) -> int:
     config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
                          views=args.views, noise=args.noise, image_scale=args.image_scale,
                          **({} if args.arm is None else {"arm": args.arm, "max_replans": args.max_replans}))
-    factory = make_planner_factory(args.planner, args.model)
+    plan_options = None
+    if args.plan_options is not None:
+        try:
+            plan_options = json.loads(args.plan_options)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}: {err}") from None
+        if not isinstance(plan_options, dict):
+            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}")
+    factory = make_planner_factory(args.planner, args.model, plan_options)
     bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
                desc=f"{args.planner} {config.name}", dynamic_ncols=True)
 
