@@ -90,7 +90,9 @@ def run(prior: OccupancyPointPrior, name: str, args: argparse.Namespace, referen
 
 
 def network_prior(steps: int, seed: int) -> OccupancyPointPrior:
-    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, make_synthetic_occupancy_data, train_occupancy
+    from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+    from bayesgrasp.perception.occupancy_fit import train_occupancy
+    from bayesgrasp.perception.occupancy_synthetic import make_synthetic_occupancy_data
 
     data = make_synthetic_occupancy_data(64, rng=seed, n_points=1024, n_queries=1024)
     net = ConvOccupancyNetwork(init_seed=seed)

@@ -6,16 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from bayesgrasp.perception.occupancy import (
-    TABLE_Z,
-    ConvOccupancyNetwork,
-    FeaturePlanes,
-    OccupancyEncoder,
-    make_synthetic_occupancy_data,
-    occupancy_iou,
-    occupancy_loss,
-    train_occupancy,
-)
+from bayesgrasp.perception import occupancy
+from bayesgrasp.perception.feature_planes import TABLE_Z, FeaturePlanes
+from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, OccupancyEncoder
+from bayesgrasp.perception.occupancy_fit import occupancy_iou, occupancy_loss, train_occupancy
+from bayesgrasp.perception.occupancy_synthetic import make_synthetic_occupancy_data
 
 SMALL = dict(feature_dim=8, resolution=16, hidden=16, n_blocks=2, unet_channels=(8, 16), decoder_hidden=16, decoder_blocks=2)
 
@@ -330,3 +325,13 @@ def test_train_occupancy_accepts_tsdf_items() -> None:
     history = train_occupancy(net, items, steps=3, generator=0, batch_size=2)  # type: ignore[arg-type]
     assert len(history) == 3 and all(np.isfinite(history))
     assert not torch.equal(before, net.encoder.tsdf_proj["xy"].weight)  # the TSDF path is trained
+
+
+def test_moved_names_keep_their_old_import_path():
+    """The split kept ``bayesgrasp.perception.occupancy.<name>`` working: the same objects, one definition."""
+    assert occupancy.train_occupancy is train_occupancy
+    assert occupancy.occupancy_loss is occupancy_loss
+    assert occupancy.make_synthetic_occupancy_data is make_synthetic_occupancy_data
+    assert occupancy.FeaturePlanes is FeaturePlanes
+    with pytest.raises(AttributeError):
+        occupancy.no_such_name  # noqa: B018

@@ -14,7 +14,9 @@ from bayesgrasp.cli import main
 from bayesgrasp.data.generation import load_config
 from bayesgrasp.data.parallel import run_generation
 from bayesgrasp.models.checkpoint import CheckpointError, load
-from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, SyntheticOccupancyData, occupancy_iou
+from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+from bayesgrasp.perception.occupancy_fit import occupancy_iou
+from bayesgrasp.perception.occupancy_synthetic import SyntheticOccupancyData
 from bayesgrasp.planning.occupancy_training import (
     EngineOccupancyData,
     evaluate_occupancy,

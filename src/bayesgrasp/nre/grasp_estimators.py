@@ -1,7 +1,7 @@
 """Grasp ratio estimators r(S | h, o, P) on occupancy features (seed Ch. 9-10).
 
 The observation enters only through the occupancy encoder's three feature
-planes (c_xy, c_xz, c_yz; :class:`~bayesgrasp.perception.occupancy.FeaturePlanes`):
+planes (c_xy, c_xz, c_yz; :class:`~bayesgrasp.perception.feature_planes.FeaturePlanes`):
 the encoder (trained first, for occupancy, and shared by every ensemble
 member) maps the point cloud P to planes once, and the estimator's ``x`` is
 those planes stacked into one tensor, ``(*, 3, C, R, R)`` (:func:`planes_to_tensor`).
@@ -54,7 +54,7 @@ from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.nre.ensembles import RatioEnsemble
 from bayesgrasp.perception.features import box_offsets, local_features_s1, local_features_s3
-from bayesgrasp.perception.occupancy import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
+from bayesgrasp.perception.feature_planes import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
 
 __all__ = [
     "planes_to_tensor",

@@ -49,19 +49,10 @@ from bayesgrasp.perception.features import (
     local_features_s3,
     pointwise_features,
 )
-from bayesgrasp.perception.occupancy import (
-    WORKSPACE_HIGH,
-    WORKSPACE_LOW,
-    ConvOccupancyNetwork,
-    FeaturePlanes,
-    OccupancyDecoder,
-    OccupancyEncoder,
-    SyntheticOccupancyData,
-    make_synthetic_occupancy_data,
-    occupancy_iou,
-    occupancy_loss,
-    train_occupancy,
-)
+from bayesgrasp.perception.feature_planes import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
+from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, OccupancyDecoder, OccupancyEncoder
+from bayesgrasp.perception.occupancy_fit import occupancy_iou, occupancy_loss, train_occupancy
+from bayesgrasp.perception.occupancy_synthetic import SyntheticOccupancyData, make_synthetic_occupancy_data
 from bayesgrasp.perception.segmentation import (
     Segmentation,
     euclidean_clusters,

@@ -21,7 +21,7 @@
 Every function evaluates all grasps with a single ``grid_sample`` per plane
 (the sample points of all crops are stacked into one grid), never copies the
 planes per grasp, and is differentiable in x, the yaw and the quaternion.
-Batch conventions as in :class:`~bayesgrasp.perception.occupancy.FeaturePlanes`:
+Batch conventions as in :class:`~bayesgrasp.perception.feature_planes.FeaturePlanes`:
 grasps are (B, M, D) for B observations, or (M, D) shared by all of them.
 
 Equivariance: by construction of the sample points, for a rigid motion T of
@@ -40,7 +40,7 @@ import torch
 from bayesgrasp._checks import check_last_dim, check_positive, check_tensor
 from bayesgrasp.geometry.manifolds import Sphere
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
-from bayesgrasp.perception.occupancy import PLANE_AXES, FeaturePlanes
+from bayesgrasp.perception.feature_planes import PLANE_AXES, FeaturePlanes
 
 __all__ = [
     "DEFAULT_CROP_SIZE",

@@ -13,14 +13,10 @@ uses it:
    projections of x;
 5. a ResNet-style MLP conditioned on psi(P, x) gives the occupancy logit.
 
-Plane layout.  A plane is a (B, C, R, R) tensor whose last axis (W, columns)
-is the first named coordinate and whose second-to-last axis (H, rows) the
-second: ``xy[b, c, iy, ix]``, ``xz[b, c, iz, ix]``, ``yz[b, c, iz, iy]``.
-Cell i of an axis covers [low + i d, low + (i + 1) d] with d = (high - low)/R,
-so cell centres sit at low + (i + 1/2) d.  Sampling uses
-``grid_sample(..., align_corners=False)``, for which normalised -1 and +1 are
-the outer edges of the first and last cells: exactly this layout.  Queries
-outside the bounds read the border values (``padding_mode="border"``).
+The feature planes, their layout and the workspace bounds live in
+:mod:`bayesgrasp.perception.feature_planes`; the loss, IoU and training loop in
+:mod:`bayesgrasp.perception.occupancy_fit`; analytic training scenes in
+:mod:`bayesgrasp.perception.occupancy_synthetic` (their old names here still work).
 
 Translation equivariance (what is exact and what is not).  By default the
 PointNet sees each point's offset inside its cell (``point_input="local"``),
@@ -47,18 +43,23 @@ information.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_positive, check_shape, check_tensor
+from bayesgrasp._checks import check_finite, check_shape, check_tensor
 from bayesgrasp.models.checkpoint import register_checkpointable
-from bayesgrasp.rng import NumpySeedLike, SeedLike, numpy_rng, torch_generator
+from bayesgrasp.perception.feature_planes import (
+    PLANE_AXES,
+    PLANE_NAMES,
+    TABLE_Z,
+    WORKSPACE_HIGH,
+    WORKSPACE_LOW,
+    FeaturePlanes,
+)
 
 __all__ = [
     "WORKSPACE_LOW",
@@ -73,23 +74,25 @@ __all__ = [
     "OccupancyEncoder",
     "OccupancyDecoder",
     "ConvOccupancyNetwork",
-    "occupancy_loss",
-    "occupancy_iou",
-    "train_occupancy",
-    "SyntheticOccupancyData",
-    "make_synthetic_occupancy_data",
 ]
 
-WORKSPACE_LOW: tuple[float, float, float] = (0.0, 0.0, 0.0)
-"""Lower corner of the clutter benchmark's workspace (its origin), metres."""
-WORKSPACE_HIGH: tuple[float, float, float] = (0.3, 0.3, 0.3)
-"""Upper corner of the 0.3 m workspace cube, metres."""
-TABLE_Z: float = 0.05
-"""Height of the table top in the workspace frame, metres."""
+_MOVED: dict[str, str] = {
+    "occupancy_loss": "bayesgrasp.perception.occupancy_fit",
+    "occupancy_iou": "bayesgrasp.perception.occupancy_fit",
+    "train_occupancy": "bayesgrasp.perception.occupancy_fit",
+    "SyntheticOccupancyData": "bayesgrasp.perception.occupancy_synthetic",
+    "make_synthetic_occupancy_data": "bayesgrasp.perception.occupancy_synthetic",
+}
+"""Names that moved out of this module -> their module (the old import path still works)."""
 
-PLANE_NAMES: tuple[str, str, str] = ("xy", "xz", "yz")
-# Coordinate indices (W axis = columns, H axis = rows) of each plane.
-PLANE_AXES: dict[str, tuple[int, int]] = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+def __getattr__(name: str) -> Any:
+    """The moved names of :data:`_MOVED`, imported from their new module on first use."""
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _check_bounds(low: Sequence[float], high: Sequence[float]) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -111,127 +114,6 @@ def _check_points(points: object, name: str) -> torch.Tensor:
         raise ValueError(f"{name} must hold at least one point, got shape {tuple(points.shape)}")
     return check_finite(points, name)
 
-
-@dataclass(eq=False)
-class FeaturePlanes:
-    """Three canonical feature planes of one batch of observations.
-
-    Attributes:
-        xy: (B, C, R, R), indexed ``[b, c, iy, ix]``.
-        xz: (B, C, R, R), indexed ``[b, c, iz, ix]``.
-        yz: (B, C, R, R), indexed ``[b, c, iz, iy]``.
-        low: (3,) lower workspace corner (metres), same dtype/device as planes.
-        high: (3,) upper workspace corner.
-    """
-
-    xy: torch.Tensor
-    xz: torch.Tensor
-    yz: torch.Tensor
-    low: torch.Tensor
-    high: torch.Tensor
-
-    def __post_init__(self) -> None:
-        ref = check_tensor(self.xy, "xy")
-        check_shape(ref, (None, None, None, None), "xy")
-        if ref.shape[-1] != ref.shape[-2]:
-            raise ValueError(f"planes must be square (B, C, R, R), got xy {tuple(ref.shape)}")
-        for name in ("xz", "yz"):
-            plane = check_tensor(getattr(self, name), name)
-            if plane.shape != ref.shape:
-                raise ValueError(
-                    f"{name} must have the shape of xy {tuple(ref.shape)}, got {tuple(plane.shape)}"
-                )
-        for name in ("low", "high"):
-            check_shape(check_tensor(getattr(self, name), name), (3,), name)
-        if not bool((self.high > self.low).all()):
-            raise ValueError(f"need high > low, got low={self.low.tolist()}, high={self.high.tolist()}")
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.xy.shape[0])
-
-    @property
-    def channels(self) -> int:
-        return int(self.xy.shape[1])
-
-    @property
-    def resolution(self) -> int:
-        return int(self.xy.shape[-1])
-
-    @property
-    def cell_size(self) -> torch.Tensor:
-        """(3,) cell edge per axis, metres."""
-        return (self.high - self.low) / self.resolution
-
-    def plane(self, name: str) -> torch.Tensor:
-        """The (B, C, R, R) plane called ``name`` ("xy", "xz" or "yz")."""
-        if name not in PLANE_AXES:
-            raise ValueError(f"name must be one of {PLANE_NAMES}, got {name!r}")
-        return getattr(self, name)
-
-    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> FeaturePlanes:
-        """Apply ``fn`` to every plane (same bounds)."""
-        return FeaturePlanes(fn(self.xy), fn(self.xz), fn(self.yz), self.low, self.high)
-
-    def select(self, index: int | slice | torch.Tensor) -> FeaturePlanes:
-        """Planes of a subset of the batch (an int keeps the batch axis)."""
-        if isinstance(index, int):
-            index = slice(index, index + 1)
-        return self.map(lambda p: p[index])
-
-    def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """Workspace points (*, 3) -> grid_sample coordinates (*, 3), [-1, 1] inside."""
-        return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
-
-    def check_queries(self, x: object, name: str = "x") -> torch.Tensor:
-        """Validate query points: (B, M, 3), or (M, 3) shared by every observation.
-
-        Returns:
-            (B, M, 3), expanded (a view) when ``x`` was (M, 3).
-        """
-        x = check_tensor(x, name)
-        check_last_dim(x, 3, name)
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.batch_size, -1, -1)
-        elif x.dim() != 3 or x.shape[0] != self.batch_size:
-            raise ValueError(
-                f"{name} must have shape (M, 3) or (B={self.batch_size}, M, 3), got {tuple(x.shape)}"
-            )
-        check_finite(x, name)
-        if x.dtype != self.xy.dtype:
-            raise TypeError(f"{name} has dtype {x.dtype}, the planes {self.xy.dtype}")
-        return x
-
-    def sample_normalized(self, grid: torch.Tensor) -> torch.Tensor:
-        """psi at normalised coordinates: grid (B, *S, 3) -> (B, *S, C), no checks.
-
-        One ``grid_sample`` per plane over all points at once; differentiable
-        with respect to ``grid`` and the planes.
-        """
-        batch = grid.shape[0]
-        inner = grid.shape[1:-1]
-        flat = grid.reshape(batch, -1, 1, 3)
-        out = 0
-        for name, (w_axis, h_axis) in PLANE_AXES.items():
-            uv = flat[..., [w_axis, h_axis]]
-            sampled = F.grid_sample(
-                getattr(self, name), uv, mode="bilinear", padding_mode="border", align_corners=False
-            )  # (B, C, P, 1)
-            out = out + sampled
-        out = out.squeeze(-1).transpose(1, 2)  # (B, P, C)
-        return out.reshape(batch, *inner, self.channels)
-
-    def sample(self, x: torch.Tensor) -> torch.Tensor:
-        """Point-wise features psi(P, x) = c_xy(x) + c_xz(x) + c_yz(x).
-
-        Args:
-            x: (B, M, 3) or (M, 3) workspace points (metres).
-
-        Returns:
-            (B, M, C), differentiable in ``x``.
-        """
-        x = self.check_queries(x)
-        return self.sample_normalized(self.normalize(x))
 
 
 def _cell_indices(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor, resolution: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -638,256 +520,3 @@ class ConvOccupancyNetwork(nn.Module):
         """points (B, N, 3), queries (B, M, 3) -> logits (B, M)."""
         return self.logits(self.encode(points, tsdf), x)
 
-
-def occupancy_loss(
-    net: ConvOccupancyNetwork,
-    points: torch.Tensor,
-    queries: torch.Tensor,
-    labels: torch.Tensor,
-    tsdf: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """Mean binary cross-entropy of the occupancy logits.
-
-    Args:
-        points: (B, N, 3) point clouds.
-        queries: (B, M, 3) query points.
-        labels: (B, M) occupancy in {0, 1} (float).
-        tsdf: optional (B, 1, T, T, T).
-
-    Returns:
-        Scalar loss.
-    """
-    labels = check_tensor(labels, "labels")
-    queries = check_tensor(queries, "queries")
-    check_shape(queries, (points.shape[0], None, 3), "queries")
-    check_shape(labels, tuple(queries.shape[:2]), "labels")
-    if not bool(((labels == 0) | (labels == 1)).all()):
-        raise ValueError("labels must be 0 or 1")
-    logits = net(points, queries, tsdf)
-    return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype))
-
-
-def occupancy_iou(prob: torch.Tensor, labels: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
-    """Intersection over union of {prob > threshold} and {labels == 1}, per item.
-
-    Args:
-        prob: (B, M) occupancy probabilities.
-        labels: (B, M) in {0, 1}.
-
-    Returns:
-        (B,) IoU; an item with empty union scores 1.
-    """
-    check_shape(check_tensor(prob, "prob"), (None, None), "prob")
-    check_shape(check_tensor(labels, "labels"), tuple(prob.shape), "labels")
-    pred = prob > threshold
-    true = labels > 0.5
-    inter = (pred & true).sum(-1).to(prob.dtype)
-    union = (pred | true).sum(-1).to(prob.dtype)
-    return torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(union))
-
-
-def train_occupancy(
-    net: ConvOccupancyNetwork,
-    data: torch.utils.data.Dataset,
-    *,
-    steps: int,
-    generator: SeedLike,
-    batch_size: int = 8,
-    lr: float = 1e-3,
-    weight_decay: float = 0.0,
-    progress: Callable[[int, float], None] | None = None,
-) -> list[float]:
-    """Fit ``net`` by Adam on the BCE of :func:`occupancy_loss`.
-
-    Args:
-        data: a dataset whose items are ``(points (N, 3), queries (M, 3),
-            labels (M,))``, or with a fourth entry ``tsdf (1, T, T, T)`` for
-            a TSDF-conditioned network, with the same N and M for every item
-            (e.g. :class:`SyntheticOccupancyData`).
-        steps: optimiser steps; each draws ``batch_size`` items uniformly with
-            replacement using ``generator``.
-        generator: torch.Generator or int seed (the only randomness).
-        progress: called as ``progress(step, loss)`` after every step.
-
-    Returns:
-        The training loss of every step.  ``net`` is left in eval mode.
-    """
-    if not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be a positive int, got {steps!r}")
-    if not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
-    check_positive(lr, "lr")
-    n = len(data)  # type: ignore[arg-type]
-    if n == 0:
-        raise ValueError("data must hold at least one item")
-    gen = torch_generator(generator)
-    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
-    dtype = next(net.parameters()).dtype
-    history: list[float] = []
-    net.train()
-    for step in range(steps):
-        idx = torch.randint(0, n, (batch_size,), generator=gen).tolist()
-        items = [data[i] for i in idx]
-        stacked = [torch.stack([it[k] for it in items]).to(dtype) for k in range(len(items[0]))]
-        loss = occupancy_loss(net, *stacked)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        history.append(float(loss.detach()))
-        if progress is not None:
-            progress(step, history[-1])
-    net.eval()
-    return history
-
-
-# --------------------------------------------------------------------------
-# Analytic synthetic scenes (training data with exact labels, for tests and
-# for pre-training before simulated data exists).
-
-
-@dataclass(eq=False)
-class SyntheticOccupancyData(torch.utils.data.Dataset):
-    """Stacked synthetic scenes; item i is ``(points[i], queries[i], labels[i])``.
-
-    Attributes:
-        points: (S, N, 3) visible-surface point clouds.
-        queries: (S, M, 3) query points.
-        labels: (S, M) analytic occupancy in {0, 1}.
-        scenes: per scene, a list of object dicts (``kind`` "box" or
-            "sphere", ``centre``, ``half_extents`` / ``radius``, ``yaw``).
-    """
-
-    points: torch.Tensor
-    queries: torch.Tensor
-    labels: torch.Tensor
-    scenes: list[list[dict[str, Any]]]
-
-    def __len__(self) -> int:
-        return int(self.points.shape[0])
-
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.points[i], self.queries[i], self.labels[i]
-
-
-def _random_objects(rng: np.random.Generator, max_objects: int) -> list[dict[str, Any]]:
-    objects = []
-    for _ in range(int(rng.integers(1, max_objects + 1))):
-        xy = rng.uniform(0.08, 0.22, size=2)
-        if rng.random() < 0.5:
-            half = rng.uniform(0.015, 0.045, size=3)
-            centre = np.array([xy[0], xy[1], TABLE_Z + half[2]])
-            objects.append({"kind": "box", "centre": centre, "half_extents": half, "yaw": float(rng.uniform(0, 2 * np.pi))})
-        else:
-            radius = float(rng.uniform(0.02, 0.04))
-            centre = np.array([xy[0], xy[1], TABLE_Z + radius])
-            objects.append({"kind": "sphere", "centre": centre, "radius": radius, "yaw": 0.0})
-    return objects
-
-
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _inside(obj: dict[str, Any], p: np.ndarray) -> np.ndarray:
-    """Boolean (K,) analytic inside test for points p (K, 3)."""
-    d = p - obj["centre"]
-    if obj["kind"] == "sphere":
-        return np.einsum("ij,ij->i", d, d) <= obj["radius"] ** 2
-    local = d @ _yaw_matrix(obj["yaw"])  # world -> object frame (R^T d)
-    return np.all(np.abs(local) <= obj["half_extents"], axis=1)
-
-
-def _surface_samples(obj: dict[str, Any], k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """k area-uniform surface points (k, 3) and outward normals (k, 3)."""
-    if obj["kind"] == "sphere":
-        n = rng.normal(size=(k, 3))
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
-        return obj["centre"] + obj["radius"] * n, n
-    h = obj["half_extents"]
-    # Face pairs normal to axis a have area 4 h_b h_c each.
-    areas = np.array([h[1] * h[2], h[0] * h[2], h[0] * h[1]])
-    axis = rng.choice(3, size=k, p=areas / areas.sum())
-    sign = rng.choice([-1.0, 1.0], size=k)
-    local = rng.uniform(-1.0, 1.0, size=(k, 3)) * h
-    local[np.arange(k), axis] = sign * h[axis]
-    normal = np.zeros((k, 3))
-    normal[np.arange(k), axis] = sign
-    rot = _yaw_matrix(obj["yaw"])
-    return obj["centre"] + local @ rot.T, normal @ rot.T
-
-
-def make_synthetic_occupancy_data(
-    n_scenes: int,
-    *,
-    rng: NumpySeedLike,
-    n_points: int = 512,
-    n_queries: int = 1024,
-    max_objects: int = 3,
-    near_surface_fraction: float = 0.5,
-    near_surface_sigma: float = 0.01,
-    eye: Sequence[float] = (0.15, -0.37, 0.40),
-    dtype: torch.dtype = torch.float32,
-) -> SyntheticOccupancyData:
-    """Random boxes (yawed) and spheres resting on the table, with exact occupancy.
-
-    Point clouds hold ``n_points`` points drawn (with replacement) from the
-    object surfaces that face the camera at ``eye`` (default: the benchmark's
-    single side view), above the table and outside every other object.
-    Occlusion of one object by another is ignored.  Queries are uniform in
-    the workspace (a fraction 1 - ``near_surface_fraction``) or surface
-    points (any side) plus N(0, ``near_surface_sigma``^2) noise; labels come
-    from the analytic inside tests.
-
-    Args:
-        n_scenes: S.
-        rng: numpy Generator or int seed.
-
-    Returns:
-        SyntheticOccupancyData with points (S, n_points, 3), queries
-        (S, n_queries, 3), labels (S, n_queries).
-    """
-    for name, value in (("n_scenes", n_scenes), ("n_points", n_points), ("n_queries", n_queries), ("max_objects", max_objects)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be a positive int, got {value!r}")
-    if not 0.0 <= near_surface_fraction <= 1.0:
-        raise ValueError(f"near_surface_fraction must be in [0, 1], got {near_surface_fraction!r}")
-    check_positive(near_surface_sigma, "near_surface_sigma")
-    gen = numpy_rng(rng)
-    eye_np = np.asarray(eye, dtype=float)
-    low = np.asarray(WORKSPACE_LOW)
-    high = np.asarray(WORKSPACE_HIGH)
-    all_points, all_queries, all_labels, scenes = [], [], [], []
-    for _ in range(n_scenes):
-        objects = _random_objects(gen, max_objects)
-        cloud = []
-        for i, obj in enumerate(objects):
-            p, nrm = _surface_samples(obj, 8 * n_points, gen)
-            keep = (np.einsum("ij,ij->i", nrm, eye_np - p) > 0) & (p[:, 2] > TABLE_Z + 1e-4)
-            for j, other in enumerate(objects):
-                if j != i:
-                    keep &= ~_inside(other, p)
-            cloud.append(p[keep])
-        cloud_np = np.concatenate(cloud)
-        if len(cloud_np) == 0:  # cannot happen for objects above the table; guard anyway
-            raise RuntimeError("a synthetic scene produced no visible surface point")
-        cloud_np = cloud_np[gen.integers(0, len(cloud_np), size=n_points)]
-
-        n_near = int(round(near_surface_fraction * n_queries))
-        surface = np.concatenate([_surface_samples(o, n_near, gen)[0] for o in objects]) if n_near else np.zeros((0, 3))
-        near = surface[gen.integers(0, len(surface), size=n_near)] + gen.normal(0, near_surface_sigma, size=(n_near, 3)) if n_near else surface
-        uniform = gen.uniform(low, high, size=(n_queries - n_near, 3))
-        queries = np.clip(np.concatenate([near, uniform]), low, high)
-        labels = np.zeros(n_queries, dtype=bool)
-        for obj in objects:
-            labels |= _inside(obj, queries)
-        all_points.append(cloud_np)
-        all_queries.append(queries)
-        all_labels.append(labels)
-        scenes.append(objects)
-    return SyntheticOccupancyData(
-        torch.as_tensor(np.stack(all_points), dtype=dtype),
-        torch.as_tensor(np.stack(all_queries), dtype=dtype),
-        torch.as_tensor(np.stack(all_labels), dtype=dtype),
-        scenes,
-    )

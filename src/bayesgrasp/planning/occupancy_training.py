@@ -5,7 +5,7 @@ scene, the observed point cloud ``points (P, 3)`` (from the noisy depth) and
 ground-truth occupancy samples ``occ_points (Q, 3)`` / ``occ_labels (Q,)``
 (half near the observed surfaces, half uniform in the workspace; labels from
 the simulator's inside tests).  This module turns such folders into
-``(points, queries, labels)`` items for :func:`~bayesgrasp.perception.occupancy.train_occupancy`,
+``(points, queries, labels)`` items for :func:`~bayesgrasp.perception.occupancy_fit.train_occupancy`,
 trains with a held-out validation set, checkpoints through
 :func:`bayesgrasp.models.checkpoint.save`, and scores IoU at threshold 0.5 next
 to the trivial all-occupied and all-free predictions.
@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from bayesgrasp._checks import check_finite, check_positive
-from bayesgrasp.perception.occupancy import ConvOccupancyNetwork, occupancy_iou, train_occupancy
+from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
+from bayesgrasp.perception.occupancy_fit import occupancy_iou, train_occupancy
 from bayesgrasp.rng import torch_generator
 
 __all__ = [
@@ -119,7 +120,7 @@ class OccupancyEvaluation:
 
     ``iou`` is the mean over scenes of the per-scene IoU of {p > threshold}
     and {label = 1} over that scene's query samples (scenes with an empty
-    union score 1, as in :func:`~bayesgrasp.perception.occupancy.occupancy_iou`).
+    union score 1, as in :func:`~bayesgrasp.perception.occupancy_fit.occupancy_iou`).
     The all-occupied prediction has IoU = occupied fraction; the all-free
     prediction has IoU 0 (on any scene with an occupied sample) but accuracy
     1 - occupied fraction.

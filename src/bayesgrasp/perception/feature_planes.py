@@ -1,0 +1,164 @@
+"""The three canonical feature planes of a point cloud and the workspace they tile.
+
+:class:`FeaturePlanes` is what the occupancy encoder
+(:class:`~bayesgrasp.perception.occupancy.OccupancyEncoder`) produces and what
+every reader of the planes (the decoder, the grasp features, the grasp ratio
+estimator) samples: psi(P, x) = c_xy(x) + c_xz(x) + c_yz(x), the sum of
+bilinear samples at the projections of x.
+
+Plane layout.  A plane is a (B, C, R, R) tensor whose last axis (W, columns)
+is the first named coordinate and whose second-to-last axis (H, rows) the
+second: ``xy[b, c, iy, ix]``, ``xz[b, c, iz, ix]``, ``yz[b, c, iz, iy]``.
+Cell i of an axis covers [low + i d, low + (i + 1) d] with d = (high - low)/R,
+so cell centres sit at low + (i + 1/2) d.  Sampling uses
+``grid_sample(..., align_corners=False)``, for which normalised -1 and +1 are
+the outer edges of the first and last cells: exactly this layout.  Queries
+outside the bounds read the border values (``padding_mode="border"``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from bayesgrasp._checks import check_finite, check_last_dim, check_shape, check_tensor
+
+__all__ = ["PLANE_AXES", "PLANE_NAMES", "TABLE_Z", "WORKSPACE_HIGH", "WORKSPACE_LOW", "FeaturePlanes"]
+
+WORKSPACE_LOW: tuple[float, float, float] = (0.0, 0.0, 0.0)
+"""Lower corner of the clutter benchmark's workspace (its origin), metres."""
+WORKSPACE_HIGH: tuple[float, float, float] = (0.3, 0.3, 0.3)
+"""Upper corner of the 0.3 m workspace cube, metres."""
+TABLE_Z: float = 0.05
+"""Height of the table top in the workspace frame, metres."""
+
+PLANE_NAMES: tuple[str, str, str] = ("xy", "xz", "yz")
+# Coordinate indices (W axis = columns, H axis = rows) of each plane.
+PLANE_AXES: dict[str, tuple[int, int]] = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+
+@dataclass(eq=False)
+class FeaturePlanes:
+    """Three canonical feature planes of one batch of observations.
+
+    Attributes:
+        xy: (B, C, R, R), indexed ``[b, c, iy, ix]``.
+        xz: (B, C, R, R), indexed ``[b, c, iz, ix]``.
+        yz: (B, C, R, R), indexed ``[b, c, iz, iy]``.
+        low: (3,) lower workspace corner (metres), same dtype/device as planes.
+        high: (3,) upper workspace corner.
+    """
+
+    xy: torch.Tensor
+    xz: torch.Tensor
+    yz: torch.Tensor
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __post_init__(self) -> None:
+        ref = check_tensor(self.xy, "xy")
+        check_shape(ref, (None, None, None, None), "xy")
+        if ref.shape[-1] != ref.shape[-2]:
+            raise ValueError(f"planes must be square (B, C, R, R), got xy {tuple(ref.shape)}")
+        for name in ("xz", "yz"):
+            plane = check_tensor(getattr(self, name), name)
+            if plane.shape != ref.shape:
+                raise ValueError(
+                    f"{name} must have the shape of xy {tuple(ref.shape)}, got {tuple(plane.shape)}"
+                )
+        for name in ("low", "high"):
+            check_shape(check_tensor(getattr(self, name), name), (3,), name)
+        if not bool((self.high > self.low).all()):
+            raise ValueError(f"need high > low, got low={self.low.tolist()}, high={self.high.tolist()}")
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.xy.shape[0])
+
+    @property
+    def channels(self) -> int:
+        return int(self.xy.shape[1])
+
+    @property
+    def resolution(self) -> int:
+        return int(self.xy.shape[-1])
+
+    @property
+    def cell_size(self) -> torch.Tensor:
+        """(3,) cell edge per axis, metres."""
+        return (self.high - self.low) / self.resolution
+
+    def plane(self, name: str) -> torch.Tensor:
+        """The (B, C, R, R) plane called ``name`` ("xy", "xz" or "yz")."""
+        if name not in PLANE_AXES:
+            raise ValueError(f"name must be one of {PLANE_NAMES}, got {name!r}")
+        return getattr(self, name)
+
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> FeaturePlanes:
+        """Apply ``fn`` to every plane (same bounds)."""
+        return FeaturePlanes(fn(self.xy), fn(self.xz), fn(self.yz), self.low, self.high)
+
+    def select(self, index: int | slice | torch.Tensor) -> FeaturePlanes:
+        """Planes of a subset of the batch (an int keeps the batch axis)."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return self.map(lambda p: p[index])
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """Workspace points (*, 3) -> grid_sample coordinates (*, 3), [-1, 1] inside."""
+        return 2.0 * (x - self.low) / (self.high - self.low) - 1.0
+
+    def check_queries(self, x: object, name: str = "x") -> torch.Tensor:
+        """Validate query points: (B, M, 3), or (M, 3) shared by every observation.
+
+        Returns:
+            (B, M, 3), expanded (a view) when ``x`` was (M, 3).
+        """
+        x = check_tensor(x, name)
+        check_last_dim(x, 3, name)
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.batch_size, -1, -1)
+        elif x.dim() != 3 or x.shape[0] != self.batch_size:
+            raise ValueError(
+                f"{name} must have shape (M, 3) or (B={self.batch_size}, M, 3), got {tuple(x.shape)}"
+            )
+        check_finite(x, name)
+        if x.dtype != self.xy.dtype:
+            raise TypeError(f"{name} has dtype {x.dtype}, the planes {self.xy.dtype}")
+        return x
+
+    def sample_normalized(self, grid: torch.Tensor) -> torch.Tensor:
+        """psi at normalised coordinates: grid (B, *S, 3) -> (B, *S, C), no checks.
+
+        One ``grid_sample`` per plane over all points at once; differentiable
+        with respect to ``grid`` and the planes.
+        """
+        batch = grid.shape[0]
+        inner = grid.shape[1:-1]
+        flat = grid.reshape(batch, -1, 1, 3)
+        out = 0
+        for name, (w_axis, h_axis) in PLANE_AXES.items():
+            uv = flat[..., [w_axis, h_axis]]
+            sampled = F.grid_sample(
+                getattr(self, name), uv, mode="bilinear", padding_mode="border", align_corners=False
+            )  # (B, C, P, 1)
+            out = out + sampled
+        out = out.squeeze(-1).transpose(1, 2)  # (B, P, C)
+        return out.reshape(batch, *inner, self.channels)
+
+    def sample(self, x: torch.Tensor) -> torch.Tensor:
+        """Point-wise features psi(P, x) = c_xy(x) + c_xz(x) + c_yz(x).
+
+        Args:
+            x: (B, M, 3) or (M, 3) workspace points (metres).
+
+        Returns:
+            (B, M, C), differentiable in ``x``.
+        """
+        x = self.check_queries(x)
+        return self.sample_normalized(self.normalize(x))
+
