@@ -11,18 +11,11 @@ import pytest
 import torch
 
 from bayesgrasp.models import checkpoint
-from bayesgrasp.perception.unet_segmenter import (
-    SegmentationData,
-    UNetSegmenter,
-    _encode,
-    default_checkpoint_path,
-    evaluate_segmenters,
-    load_default_segmenter,
-    mask_iou,
-    plane_cluster_mask,
-    render_segmentation_data,
-    train_segmenter,
-)
+from bayesgrasp.perception import unet_segmenter
+from bayesgrasp.perception.segmenter_data import SegmentationData, render_segmentation_data
+from bayesgrasp.perception.segmenter_evaluation import evaluate_segmenters, mask_iou, plane_cluster_mask
+from bayesgrasp.perception.segmenter_training import train_segmenter
+from bayesgrasp.perception.unet_segmenter import UNetSegmenter, _encode, default_checkpoint_path, load_default_segmenter
 
 #: Held-out IoU floors of the shipped checkpoint (measured means on 100 held-out images:
 #: 0.973 clean, 0.952 dex, smallest 0.76; see docs/BENCHMARKS.md (section 4)), less a margin.
@@ -208,3 +201,13 @@ def test_shipped_checkpoint_on_many_heldout_scenes() -> None:
                                         noise=(noise,))
         res = evaluate_segmenters(model, data, plane_rng=None)
         assert res["unet_iou"].mean() > floor, (noise, res["unet_iou"].mean())
+
+
+def test_moved_names_keep_their_old_import_path():
+    """The split kept ``bayesgrasp.perception.unet_segmenter.<name>`` working: the same objects."""
+    assert unet_segmenter.train_segmenter is train_segmenter
+    assert unet_segmenter.render_segmentation_data is render_segmentation_data
+    assert unet_segmenter.SegmentationData is SegmentationData
+    assert unet_segmenter.evaluate_segmenters is evaluate_segmenters
+    with pytest.raises(AttributeError):
+        unet_segmenter.no_such_name  # noqa: B018

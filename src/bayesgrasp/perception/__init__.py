@@ -77,12 +77,9 @@ from bayesgrasp.perception.tsdf import (
     fuse_views,
     object_box_from_tsdf,
 )
-from bayesgrasp.perception.unet_segmenter import (
-    UNetSegmenter,
-    load_default_segmenter,
-    mask_iou,
-    train_segmenter,
-)
+from bayesgrasp.perception.segmenter_evaluation import mask_iou
+from bayesgrasp.perception.segmenter_training import train_segmenter
+from bayesgrasp.perception.unet_segmenter import UNetSegmenter, load_default_segmenter
 
 __all__ = [
     "UNetSegmenter",

@@ -1,19 +1,22 @@
 """The seed's learned object / background segmenter: a small 2-D U-Net on depth.
 
 The seed (Ch. 9-10, Fig. 2) removes the background of the noisy depth image
-with a U-Net before building the point cloud.  This module holds that model,
-trained only on simulated depth:
+with a U-Net before building the point cloud.  This module holds that model
+(trained only on simulated depth) and its shipped checkpoint; the other concepts
+around it have their own modules (their old names here still work):
 
 - :class:`UNetSegmenter`: a U-Net (Ronneberger et al. 2015) in plain PyTorch,
   ``levels`` down/up stages of two 3x3 conv + GroupNorm + ReLU blocks with skip
   connections, mapping a depth image to a per-pixel logit of "any object"
   (binary: object vs table / background).
-- :func:`render_segmentation_data`: renders packed / pile scenes with the
-  simulator from random views, optionally corrupts them with the ``dex`` or
+- :func:`~bayesgrasp.perception.segmenter_data.render_segmentation_data`: renders
+  packed / pile scenes with the simulator from random views, optionally corrupts them with the ``dex`` or
   ``kinect`` noise models, and labels each pixel from the renderer's body-id
   mask (object bodies -> 1, table / nothing -> 0).
-- :func:`train_segmenter`: a seeded training loop (Adam, BCE + soft Dice,
-  random flips).
+- :func:`~bayesgrasp.perception.segmenter_training.train_segmenter`: a seeded
+  training loop (Adam, BCE + soft Dice, random flips), and the shipped recipe;
+- :mod:`~bayesgrasp.perception.segmenter_evaluation`: mask IoU, the geometric
+  baseline (``plane_cluster_mask``) and ``evaluate_segmenters``;
 - :meth:`UNetSegmenter.segment`: depth ``(H, W)`` -> bool mask ``(H, W)`` at
   the input resolution; :func:`load_default_segmenter` loads the shipped
   checkpoint ``bayesgrasp/models/unet_segmenter.{pt,json}`` (checksum verified).
@@ -36,12 +39,11 @@ upsampled back to ``(H, W)``; :meth:`~UNetSegmenter.segment` additionally
 marks missing pixels as background (they have no 3-D point to keep).
 """
 
+
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -54,23 +56,41 @@ from torch import nn
 from bayesgrasp.models.checkpoint import load as load_checkpoint
 from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.perception.depth import validate_depth
-from bayesgrasp.rng import NumpySeedLike, SeedLike, numpy_rng, torch_generator
+from bayesgrasp.rng import torch_generator
 
 __all__ = [
     "DEFAULT_CHECKPOINT",
     "DEPTH_RANGE",
     "INPUT_SIZE",
-    "SegmentationData",
-    "TrainingLog",
     "UNetSegmenter",
-    "evaluate_segmenters",
+    "default_checkpoint_path",
     "load_default_segmenter",
-    "reproduce_default_checkpoint",
-    "mask_iou",
-    "plane_cluster_mask",
-    "render_segmentation_data",
-    "train_segmenter",
 ]
+
+_MOVED: dict[str, str] = {
+    "NOISE_MODELS": "bayesgrasp.perception.segmenter_data",
+    "SegmentationData": "bayesgrasp.perception.segmenter_data",
+    "render_segmentation_data": "bayesgrasp.perception.segmenter_data",
+    "POS_WEIGHT": "bayesgrasp.perception.segmenter_training",
+    "TrainingLog": "bayesgrasp.perception.segmenter_training",
+    "train_segmenter": "bayesgrasp.perception.segmenter_training",
+    "DEFAULT_RECIPE": "bayesgrasp.perception.segmenter_training",
+    "reproduce_default_checkpoint": "bayesgrasp.perception.segmenter_training",
+    "mask_iou": "bayesgrasp.perception.segmenter_evaluation",
+    "plane_cluster_mask": "bayesgrasp.perception.segmenter_evaluation",
+    "evaluate_segmenters": "bayesgrasp.perception.segmenter_evaluation",
+}
+"""Names that moved out of this module -> their module (the old import path still works)."""
+
+
+def __getattr__(name: str) -> Any:
+    """The moved names of :data:`_MOVED`, imported from their new module on first use."""
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: Workspace depth range (near, far) in metres used to normalise channel 1.
 DEPTH_RANGE = (0.2, 1.2)
@@ -80,10 +100,6 @@ INPUT_SIZE = (120, 160)
 RELIEF_SCALE = 0.1
 #: Stem of the shipped checkpoint inside the package.
 DEFAULT_CHECKPOINT = "unet_segmenter"
-
-NOISE_MODELS = ("none", "dex", "kinect")
-#: Default BCE weight of object pixels in :func:`train_segmenter`.
-POS_WEIGHT = 5.0
 
 
 def _check_int(value: object, name: str, minimum: int) -> int:
@@ -281,288 +297,6 @@ def _encode(d: torch.Tensor, size: tuple[int, int], depth_range: tuple[float, fl
     return torch.stack([absolute, relief, valid], dim=1)
 
 
-# ------------------------------------------------------------------ metrics
-
-
-def mask_iou(pred: np.ndarray | torch.Tensor, target: np.ndarray | torch.Tensor) -> float:
-    """Intersection over union of two bool masks of equal shape (1.0 when both are empty)."""
-    p = np.asarray(pred.cpu() if isinstance(pred, torch.Tensor) else pred).astype(bool)
-    t = np.asarray(target.cpu() if isinstance(target, torch.Tensor) else target).astype(bool)
-    if p.shape != t.shape:
-        raise ValueError(f"pred {p.shape} and target {t.shape} must have the same shape")
-    union = int((p | t).sum())
-    return 1.0 if union == 0 else float((p & t).sum()) / union
-
-
-def plane_cluster_mask(
-    depth: np.ndarray,
-    K: np.ndarray,
-    T_world_camera: np.ndarray,
-    *,
-    rng: NumpySeedLike,
-    **segment_kwargs: Any,
-) -> np.ndarray:
-    """Pixel mask of the geometric (RANSAC table plane + Euclidean clusters) segmenter.
-
-    The baseline the U-Net is compared with: back-projects ``depth`` ``(H, W)``
-    with ``K`` ``(3, 3)`` and ``T_world_camera`` ``(4, 4)``, runs
-    :func:`bayesgrasp.perception.segmentation.segment_objects` (``rng`` for
-    RANSAC, other keywords forwarded) and marks the pixels whose points landed
-    in an object cluster.  Returns ``(H, W)`` bool.
-    """
-    from scipy.spatial import cKDTree
-
-    from bayesgrasp.perception.depth import depth_to_point_map
-    from bayesgrasp.perception.segmentation import segment_objects
-
-    d = validate_depth(np.asarray(depth), units="m")
-    pmap = depth_to_point_map(d, K, T_world_camera)
-    flat = pmap.reshape(-1, 3)
-    valid = np.isfinite(flat).all(axis=1)
-    mask = np.zeros(flat.shape[0], dtype=bool)
-    seg = segment_objects(flat[valid], rng=rng, **segment_kwargs)
-    if seg.objects:
-        kept = np.concatenate(seg.objects)
-        # Object points are copies of point-map rows: match them back exactly.
-        dist, _ = cKDTree(kept).query(flat[valid], k=1)
-        mask[np.flatnonzero(valid)] = dist < 1e-7
-    return mask.reshape(d.shape)
-
-
-# --------------------------------------------------------------------- data
-
-
-@dataclass(frozen=True)
-class SegmentationData:
-    """Rendered training / evaluation images.
-
-    Attributes:
-        depth: ``(N, H, W)`` float32 metres, NaN = missing (after noise).
-        mask: ``(N, H, W)`` bool, True where an object body is seen and the
-            (noisy) depth is valid.
-        scene_seed: ``(N,)`` int64 seed of the scene each image came from.
-        noise: ``(N,)`` str noise model of each image (``none``/``dex``/``kinect``).
-        K: ``(3, 3)`` float64 intrinsics (shared).
-        T_world_camera: ``(N, 4, 4)`` float64 extrinsics.
-    """
-
-    depth: np.ndarray
-    mask: np.ndarray
-    scene_seed: np.ndarray
-    noise: np.ndarray
-    K: np.ndarray
-    T_world_camera: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.depth.shape[0])
-
-    def save(self, path: str | Path) -> None:
-        """Write an ``.npz`` cache (compressed)."""
-        np.savez_compressed(path, depth=self.depth, mask=self.mask, scene_seed=self.scene_seed,
-                            noise=self.noise.astype("U8"), K=self.K, T_world_camera=self.T_world_camera)
-
-    @classmethod
-    def load(cls, path: str | Path) -> SegmentationData:
-        """Read a cache written by :meth:`save`."""
-        with np.load(path, allow_pickle=False) as z:
-            return cls(z["depth"], z["mask"], z["scene_seed"], z["noise"], z["K"], z["T_world_camera"])
-
-    @classmethod
-    def concatenate(cls, parts: Sequence[SegmentationData]) -> SegmentationData:
-        """Stack several data sets rendered with the same intrinsics."""
-        if not parts:
-            raise ValueError("parts must not be empty")
-        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                     ("depth", "mask", "scene_seed", "noise")), parts[0].K,
-                   np.concatenate([p.T_world_camera for p in parts]))
-
-
-def _scene_seed(seed: int, index: int) -> int:
-    state = np.random.SeedSequence([int(seed), int(index)]).generate_state(1, dtype=np.uint32)[0]
-    return int(state)
-
-
-def render_segmentation_data(
-    n_scenes: int,
-    seed: int,
-    *,
-    views_per_scene: int = 4,
-    kinds: Sequence[str] = ("packed", "pile"),
-    object_set: str = "random_urdfs_train",
-    noise: Sequence[str] = NOISE_MODELS,
-    scale: float = 0.25,
-    polar: tuple[float, float] = (0.0, math.pi / 3),
-    renderer: str = "tiny",
-    progress: Callable[[int, int], None] | None = None,
-) -> SegmentationData:
-    """Render labelled depth images of simulated clutter.
-
-    Scene ``i`` is ``generate_scene(kinds[i % len(kinds)], s_i, ...)`` with
-    ``s_i`` derived from ``(seed, i)``; it is seen from ``views_per_scene``
-    random views (radius 0.48-0.72 m, polar angle in ``polar``) with the
-    benchmark camera at ``scale`` (0.25: 160 x 120); each view gets a noise
-    model cycling through ``noise``, with noise seeded from ``s_i``.
-
-    Args:
-        n_scenes: number of scenes (>= 1).
-        seed: int seed; same arguments give the same images.
-        progress: optional ``progress(done, total)`` per scene.
-
-    Returns:
-        :class:`SegmentationData` with ``n_scenes * views_per_scene`` images.
-    """
-    from bayesgrasp.sim import World, generate_scene, get_object_set, render
-    from bayesgrasp.sim import noise as noise_models
-    from bayesgrasp.sim.camera import CameraIntrinsics, random_views
-
-    n_scenes = _check_int(n_scenes, "n_scenes", 1)
-    views_per_scene = _check_int(views_per_scene, "views_per_scene", 1)
-    seed = _check_int(seed, "seed", 0)
-    for k in noise:
-        if k not in NOISE_MODELS:
-            raise ValueError(f"noise entries must be in {NOISE_MODELS}, got {k!r}")
-    if not noise or not kinds:
-        raise ValueError("noise and kinds must not be empty")
-    objects = get_object_set(object_set)
-    K = CameraIntrinsics.benchmark().scaled(scale)
-    depths, masks, seeds, noises, Ts = [], [], [], [], []
-    for i in range(n_scenes):
-        s = _scene_seed(seed, i)
-        rng = numpy_rng(s)
-        with World(renderer=renderer) as world:
-            generate_scene(kinds[i % len(kinds)], s, objects, world=world)
-            bodies = world.bodies
-            for j, T in enumerate(random_views(rng, views_per_scene, polar=polar)):
-                frame = render(world, K, T)
-                kind = noise[(i * views_per_scene + j) % len(noise)]
-                d = frame.depth
-                if kind == "dex":
-                    d = noise_models.dex(d, rng)
-                elif kind == "kinect":
-                    d = noise_models.kinect(d, rng, fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy)
-                d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)
-                depths.append(d)
-                masks.append(np.isin(frame.segmentation, bodies) & np.isfinite(d))
-                seeds.append(s)
-                noises.append(kind)
-                Ts.append(np.asarray(T, dtype=np.float64))
-        if progress is not None:
-            progress(i + 1, n_scenes)
-    return SegmentationData(np.stack(depths), np.stack(masks), np.asarray(seeds, dtype=np.int64),
-                            np.asarray(noises, dtype="U8"), K.K, np.stack(Ts))
-
-
-# ----------------------------------------------------------------- training
-
-
-@dataclass(frozen=True)
-class TrainingLog:
-    """Per-step loss, final wall time (s) and the number of steps."""
-
-    loss: list[float]
-    seconds: float
-    steps: int
-
-
-def _loss(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, pos_weight: float) -> torch.Tensor:
-    # Plain BCE under-segments: objects are ~1-5 % of the pixels.  Up-weighting
-    # them and adding soft Dice (overlap, blind to the imbalance) fixes that.
-    # pos_weight 1 takes the unweighted kernel: bitwise what the shipped recipe used.
-    pw = None if pos_weight == 1.0 else logits.new_tensor(pos_weight)
-    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none", pos_weight=pw)
-    bce = (bce * valid).sum() / valid.sum().clamp_min(1.0)
-    p = torch.sigmoid(logits) * valid
-    inter = (p * target).sum(dim=(1, 2))
-    dice = 1.0 - (2 * inter + 1.0) / (p.sum(dim=(1, 2)) + target.sum(dim=(1, 2)) + 1.0)
-    return bce + dice.mean()
-
-
-def train_segmenter(
-    data: SegmentationData,
-    *,
-    steps: int = 2000,
-    batch_size: int = 8,
-    lr: float = 2e-3,
-    seed: SeedLike = 0,
-    model: UNetSegmenter | None = None,
-    crop: Sequence[int] | None = (64, 96),
-    pos_weight: float = POS_WEIGHT,
-    time_limit_s: float | None = None,
-    progress: Callable[[int, float], None] | None = None,
-) -> tuple[UNetSegmenter, TrainingLog]:
-    """Train a :class:`UNetSegmenter` on ``data`` (Adam, cosine learning-rate decay).
-
-    Batches are drawn with replacement from ``data`` by ``seed``'s generator,
-    flipped left-right / up-down at random (a mirrored depth image is the
-    image of a mirrored scene), and cropped to ``crop`` ``(h, w)`` (divisible
-    by ``2**levels``; None trains on whole images) after encoding, so the
-    relief channel still refers to the whole image's median.  ``model`` defaults to ``UNetSegmenter(seed=0)``.
-    ``time_limit_s`` stops early (making the result machine-dependent; None
-    for reproducible checkpoints).  ``pos_weight`` up-weights object pixels
-    (~1-5 % of all) in the BCE term; 1 leaves BCE unweighted, as the shipped
-    recipe does.  ``progress(step, loss)`` is called per step.
-
-    Returns:
-        ``(model, TrainingLog)``; the model is left in eval mode.
-    """
-    if not isinstance(data, SegmentationData) or len(data) == 0:
-        raise TypeError("data must be a non-empty SegmentationData")
-    steps = _check_int(steps, "steps", 1)
-    batch_size = _check_int(batch_size, "batch_size", 1)
-    if not (math.isfinite(lr) and lr > 0):
-        raise ValueError(f"lr must be finite and > 0, got {lr!r}")
-    if not (isinstance(pos_weight, (int, float)) and math.isfinite(pos_weight) and pos_weight > 0):
-        raise ValueError(f"pos_weight must be finite and > 0, got {pos_weight!r}")
-    pw = float(pos_weight)
-    g = torch_generator(seed)
-    net = model if model is not None else UNetSegmenter(seed=0)
-    dtype = net.head.weight.dtype
-    x_all = _encode(torch.from_numpy(np.ascontiguousarray(data.depth)).to(dtype), net.input_size,
-                    net.depth_range)
-    y_all = torch.from_numpy(np.ascontiguousarray(data.mask)).to(dtype)
-    if tuple(y_all.shape[-2:]) != net.input_size:
-        y_all = (F.interpolate(y_all[:, None], size=net.input_size, mode="area")[:, 0] > 0.5).float()
-    H, W = net.input_size
-    crop_hw = None
-    if crop is not None:
-        crop_hw = tuple(_check_int(v, "crop", 1) for v in crop)
-        if len(crop_hw) != 2 or crop_hw[0] > H or crop_hw[1] > W or any(v % 2**net.levels for v in crop_hw):
-            raise ValueError(f"crop must be (h, w) <= {net.input_size}, divisible by {2**net.levels}; got {crop!r}")
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=lr * 0.02)
-    net.train()
-    losses: list[float] = []
-    t0 = time.perf_counter()
-    step = 0
-    for step in range(1, steps + 1):
-        idx = torch.randint(len(data), (batch_size,), generator=g)
-        x, y = x_all[idx], y_all[idx]
-        if crop_hw is not None:
-            r0 = int(torch.randint(H - crop_hw[0] + 1, (1,), generator=g))
-            c0 = int(torch.randint(W - crop_hw[1] + 1, (1,), generator=g))
-            x = x[..., r0:r0 + crop_hw[0], c0:c0 + crop_hw[1]]
-            y = y[..., r0:r0 + crop_hw[0], c0:c0 + crop_hw[1]]
-        flips = torch.rand(2, generator=g)
-        if flips[0] < 0.5:
-            x, y = x.flip(-1), y.flip(-1)
-        if flips[1] < 0.5:
-            x, y = x.flip(-2), y.flip(-2)
-        loss = _loss(net(x), y, x[:, 2], pw)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(float(loss.detach()))
-        if progress is not None:
-            progress(step, losses[-1])
-        if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
-            break
-    net.eval()
-    return net, TrainingLog(losses, time.perf_counter() - t0, step)
-
-
-# --------------------------------------------------------------- checkpoint
-
 
 def default_checkpoint_path() -> Path:
     """Stem of the shipped checkpoint (``.../bayesgrasp/models/unet_segmenter``)."""
@@ -575,106 +309,3 @@ def load_default_segmenter() -> UNetSegmenter:
     if not isinstance(model, UNetSegmenter):
         raise TypeError(f"the shipped segmenter checkpoint holds a {type(model).__name__}")
     return model.eval()
-
-
-#: The shipped checkpoint's recipe (see docs/BENCHMARKS.md (section 4)).
-DEFAULT_RECIPE: dict[str, Any] = {
-    "data_seed": 0,
-    "n_scenes": 300,
-    "views_per_scene": 4,
-    "object_set": "random_urdfs_train",
-    "model_seed": 0,
-    "train_seed": 0,
-    "steps": 3000,
-    "batch_size": 8,
-    "lr": 2e-3,
-    "crop": [64, 96],
-    "pos_weight": 1.0,
-}
-
-
-def reproduce_default_checkpoint(
-    out_stem: str | Path,
-    *,
-    cache: str | Path | None = None,
-    recipe: dict[str, Any] | None = None,
-    progress: Callable[[int, float], None] | None = None,
-) -> dict[str, Any]:
-    """Render the training set, train and save the default segmenter.
-
-    ``cache`` (an ``.npz`` path) stores the rendered images and is reused when
-    it exists.  For bitwise-identical weights run single-threaded
-    (``OMP_NUM_THREADS=1``, ``torch.set_num_threads(1)``) on the same CPU
-    and torch build.  Returns a summary with the checkpoint's sha256, the
-    number of images and the render / train wall times (s).
-    """
-    from bayesgrasp.models.checkpoint import read_metadata, save
-
-    r = dict(DEFAULT_RECIPE if recipe is None else recipe)
-    t0 = time.perf_counter()
-    if cache is not None and Path(cache).exists():
-        data = SegmentationData.load(cache)
-    else:
-        data = render_segmentation_data(r["n_scenes"], r["data_seed"], views_per_scene=r["views_per_scene"],
-                                        object_set=r["object_set"])
-        if cache is not None:
-            Path(cache).parent.mkdir(parents=True, exist_ok=True)
-            data.save(cache)
-    render_s = time.perf_counter() - t0
-    model = UNetSegmenter(seed=r["model_seed"])
-    model, log = train_segmenter(data, steps=r["steps"], batch_size=r["batch_size"], lr=r["lr"],
-                                 seed=r["train_seed"], model=model, crop=r["crop"],
-                                 pos_weight=r["pos_weight"], progress=progress)
-    save(model, out_stem)
-    return {"sha256": read_metadata(out_stem)["sha256"], "images": len(data), "render_s": render_s,
-            "train_s": log.seconds, "final_loss": float(np.mean(log.loss[-100:]))}
-
-
-def evaluate_segmenters(
-    model: UNetSegmenter,
-    data: SegmentationData,
-    *,
-    plane_rng: NumpySeedLike | None = 0,
-) -> dict[str, Any]:
-    """Object-mask IoU of the U-Net (and, unless ``plane_rng`` is None, of
-    :func:`plane_cluster_mask`) on every image of ``data``.
-
-    An image on which the baseline cannot fit a table plane counts as "no
-    object found" for it; images without any valid depth pixel are skipped.
-
-    Returns ``{"skipped": int, "unet_iou": (N',), "plane_iou": (N',) | None, "unet_s_per_image",
-    "plane_s_per_image"}`` with per-image IoUs as numpy arrays and mean wall
-    times per image (s).
-    """
-    unet, plane = [], []
-    t_unet = t_plane = 0.0
-    g = None if plane_rng is None else numpy_rng(plane_rng)
-    skipped = 0
-    for i in range(len(data)):
-        if not np.isfinite(data.depth[i]).any():
-            # validate_depth refuses an image with no depth at all (Kinect noise
-            # can drop every pixel of a close view): nothing to segment.
-            skipped += 1
-            continue
-        t = time.perf_counter()
-        pred = model.segment(data.depth[i])
-        t_unet += time.perf_counter() - t
-        unet.append(mask_iou(pred, data.mask[i]))
-        if g is not None:
-            t = time.perf_counter()
-            try:
-                base = plane_cluster_mask(data.depth[i], data.K, data.T_world_camera[i], rng=g)
-            except ValueError:
-                # Too few points in the workspace crop to fit a table (e.g. Kinect
-                # noise dropped them): the baseline finds no object.
-                base = np.zeros(data.mask[i].shape, dtype=bool)
-            t_plane += time.perf_counter() - t
-            plane.append(mask_iou(base, data.mask[i]))
-    n = max(len(data) - skipped, 1)
-    return {
-        "skipped": skipped,
-        "unet_iou": np.asarray(unet),
-        "plane_iou": np.asarray(plane) if g is not None else None,
-        "unet_s_per_image": t_unet / n,
-        "plane_s_per_image": t_plane / n if g is not None else None,
-    }
