@@ -27,8 +27,8 @@ LAYERS: tuple[str, ...] = (
     "data",
     "planning",
     "benchmark",
-    "experiments",
     "viz",
+    "experiments",
     "cli",
 )
 """Subpackages from the bottom up: each may import only those before it (and the

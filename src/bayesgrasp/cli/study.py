@@ -90,9 +90,10 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
     for b in bars.values():
         b.close()
     if "report" in stages:
+        from bayesgrasp.experiments.ch7.strategies import STRATEGIES
         from bayesgrasp.viz.study import plot_ch7_table
 
-        plot_ch7_table(results["rows"], out / "table1.png")
+        plot_ch7_table(results["rows"], out / "table1.png", STRATEGIES)
         print()
         print((out / "table.md").read_text())
         cost = results["cost"]

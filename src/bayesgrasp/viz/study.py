@@ -4,16 +4,32 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-from bayesgrasp.experiments.ch7.strategies import STRATEGIES
-
-__all__ = ["plot_ch7_table"]
+__all__ = ["StrategyRow", "plot_ch7_table"]
 
 
-def plot_ch7_table(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+class StrategyRow(Protocol):
+    """What the plot reads of a strategy (``bayesgrasp.experiments.ch7.strategies.Strategy`` is one)."""
+
+    key: str
+    thesis_seen: float | None
+    thesis_unseen: float | None
+
+
+def plot_ch7_table(rows: Sequence[dict[str, Any]], path: str | Path, strategies: Sequence[StrategyRow]) -> Path:
     """Bar chart of every Table-1 row: ours on seen and unseen objects (95 % Wilson intervals, n in
-    the legend) and the seed's numbers as markers.  ``rows``: ``results.json``'s ``rows``. Returns the path."""
+    the legend) and the seed's numbers as markers.
+
+    Args:
+        rows: ``results.json``'s ``rows`` (``strategy``, ``set``, ``rate``, ``ci``, ``n``).
+        path: the image to write.
+        strategies: the bars in order, with the seed's rates (the study's
+            ``STRATEGIES``; passed in, so that this layer imports no experiment).
+
+    Returns:
+        ``path``.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -21,7 +37,7 @@ def plot_ch7_table(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     import numpy as np
 
     by = {(r["strategy"], r["set"]): r for r in rows}
-    keys = [s.key for s in STRATEGIES]
+    keys = [s.key for s in strategies]
     x = np.arange(len(keys))
     fig, ax = plt.subplots(figsize=(9, 4), dpi=120)
     for off, set_name, color in ((-0.2, "seen", "tab:blue"), (0.2, "unseen", "tab:orange")):
@@ -31,12 +47,12 @@ def plot_ch7_table(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         ns = sorted({by[(k, set_name)]["n"] for k in keys if (k, set_name) in by})
         label = f"ours, {set_name} objects (n = {', '.join(map(str, ns)) or '-'})"
         ax.bar(x + off, vals, 0.38, yerr=[lo, hi], color=color, alpha=0.8, capsize=2, label=label)
-    seen = [s.thesis_seen if s.thesis_seen is not None else np.nan for s in STRATEGIES]
-    unseen = [s.thesis_unseen if s.thesis_unseen is not None else np.nan for s in STRATEGIES]
+    seen = [s.thesis_seen if s.thesis_seen is not None else np.nan for s in strategies]
+    unseen = [s.thesis_unseen if s.thesis_unseen is not None else np.nan for s in strategies]
     ax.plot(x - 0.2, seen, "k_", ms=18, mew=2, label="seed, seen (Table 1)")
     ax.plot(x + 0.2, unseen, "r_", ms=18, mew=2, label="seed, unseen")
     ax.set_xticks(x)
-    ax.set_xticklabels([s.key for s in STRATEGIES], rotation=30, ha="right", fontsize=8)
+    ax.set_xticklabels([s.key for s in strategies], rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("grasp success, %")
     ax.set_ylim(0, 100)
     ax.set_title("Ch. 7 Table 1: three-finger hand, single object, depth image")
