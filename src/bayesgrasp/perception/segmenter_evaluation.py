@@ -12,8 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
-from bayesgrasp.perception.depth import validate_depth
+from bayesgrasp.perception.depth import depth_to_point_map, validate_depth
+from bayesgrasp.perception.segmentation import segment_objects
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 if TYPE_CHECKING:  # annotations only
@@ -49,11 +51,6 @@ def plane_cluster_mask(
     RANSAC, other keywords forwarded) and marks the pixels whose points landed
     in an object cluster.  Returns ``(H, W)`` bool.
     """
-    from scipy.spatial import cKDTree
-
-    from bayesgrasp.perception.depth import depth_to_point_map
-    from bayesgrasp.perception.segmentation import segment_objects
-
     d = validate_depth(np.asarray(depth), units="m")
     pmap = depth_to_point_map(d, K, T_world_camera)
     flat = pmap.reshape(-1, 3)

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from bayesgrasp.models.checkpoint import read_metadata, save
 from bayesgrasp.perception.segmenter_data import SegmentationData, render_segmentation_data
 from bayesgrasp.perception.unet_segmenter import UNetSegmenter, _check_int, _encode
 from bayesgrasp.rng import SeedLike, torch_generator
@@ -166,8 +167,6 @@ def reproduce_default_checkpoint(
     and torch build.  Returns a summary with the checkpoint's sha256, the
     number of images and the render / train wall times (s).
     """
-    from bayesgrasp.models.checkpoint import read_metadata, save
-
     r = dict(DEFAULT_RECIPE if recipe is None else recipe)
     t0 = time.perf_counter()
     if cache is not None and Path(cache).exists():
