@@ -3,7 +3,8 @@
 Every ``import`` of the whole file counts (module level, inside functions, inside
 ``try`` blocks); only the block under ``if TYPE_CHECKING:`` is left out, since it
 never runs.  The order is written once, in :data:`LAYERS`, and again in
-docs/ARCHITECTURE.md (this test checks that the two agree).
+docs/ARCHITECTURE.md (this test checks that the two agree); ``docs/draw_layers.py``
+draws docs/img/layers.png from :data:`LAYERS` and :func:`import_edges`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import ast
 import re
 from collections import defaultdict
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "bayesgrasp"
@@ -128,24 +131,33 @@ def test_no_cycle_between_subpackages():
         state[node] = 2
         return None
 
+    edges = import_edges()
     for start in sorted(graph):
         if start not in state:
             cycle = visit(start, [])
-            assert cycle is None, "import cycle: " + " -> ".join(cycle)
+            assert cycle is None, "import cycle: " + " -> ".join(cycle) + "\n" + "\n".join(
+                f"{a} -> {b}: {', '.join(edges[(a, b)])}" for a, b in zip(cycle, cycle[1:]))
 
 
 def test_the_checker_sees_a_cycle_and_an_upward_edge(tmp_path, monkeypatch):
-    """The checks can fail: an upward import hidden in a function is found."""
+    """The checks can fail: an upward import hidden in a function is found, named by file and line,
+    and makes a cycle; an import under ``if TYPE_CHECKING:`` is exempt."""
     pkg = tmp_path / "bayesgrasp"
     for name, text in {"__init__.py": "", "geometry/__init__.py": "",
                        "geometry/a.py": "def f():\n    from bayesgrasp.sim import world\n",
-                       "sim/__init__.py": "", "sim/world.py": "from ..geometry import a\n"}.items():
+                       "geometry/b.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import bayesgrasp.viz\n",
+                       "sim/__init__.py": "", "sim/world.py": "from ..geometry import a\n",
+                       "viz/__init__.py": ""}.items():
         (pkg / name).parent.mkdir(parents=True, exist_ok=True)
         (pkg / name).write_text(text)
     monkeypatch.setitem(globals(), "PACKAGE", pkg)
     edges = import_edges()
     assert set(edges) == {("geometry", "sim"), ("sim", "geometry")}
     assert edges[("geometry", "sim")] == ["bayesgrasp/geometry/a.py:2 bayesgrasp.sim"]
+    with pytest.raises(AssertionError, match=r"geometry -> sim: bayesgrasp/geometry/a\.py:2 bayesgrasp\.sim"):
+        test_no_import_runs_up_the_layers()
+    with pytest.raises(AssertionError, match=r"import cycle: .*geometry.*sim"):
+        test_no_cycle_between_subpackages()
 
 
 def test_docs_state_the_same_layers():
@@ -153,45 +165,3 @@ def test_docs_state_the_same_layers():
     match = re.search(r"Layers, bottom to top: (.+)", text)
     assert match, "docs/ARCHITECTURE.md has no 'Layers, bottom to top:' line"
     assert tuple(re.findall(r"`(\w+)`", match.group(1))) == LAYERS
-
-
-def draw_layers(out: str | Path) -> None:
-    """Draw :data:`LAYERS` bottom to top with the import edges between subpackages (docs/img/layers.png)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
-
-    edges = import_edges()
-    rank = {name: i for i, name in enumerate(LAYERS)}
-    fig, ax = plt.subplots(figsize=(7.5, 9.0))
-    width, height = 1.6, 0.5
-    for name, i in rank.items():
-        ax.add_patch(FancyBboxPatch((-width / 2, i - height / 2), width, height, boxstyle="round,pad=0.02",
-                                    fc="#dbe9f6", ec="#2b5d8a", lw=1.2, zorder=3))
-        ax.text(0, i, name, ha="center", va="center", fontsize=11, zorder=4)
-    for (a, b), where in sorted(edges.items(), key=lambda e: rank[e[0][0]] - rank[e[0][1]]):
-        span = rank[a] - rank[b]
-        if span == 1:
-            start, end, rad = (0, rank[a] - height / 2), (0, rank[b] + height / 2), 0.0
-        else:  # longer arrows bow out to the right (odd span) or left (even span)
-            side = 1 if span % 2 else -1
-            start, end = (side * width / 2, rank[a]), (side * width / 2, rank[b])
-            rad = -side * min(0.45, 0.2 + 0.05 * span)
-        ax.add_patch(FancyArrowPatch(start, end, connectionstyle=f"arc3,rad={rad}", arrowstyle="-|>",
-                                     mutation_scale=9, lw=0.5 + 0.25 * min(len(where), 8) ** 0.5,
-                                     color="#555555", alpha=0.75, zorder=2))
-    ax.set_xlim(-3.6, 3.6)
-    ax.set_ylim(-0.8, len(LAYERS) - 0.2)
-    ax.set_axis_off()
-    ax.set_title("bayesgrasp layers (bottom to top); arrow A -> B: A imports B", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-
-
-if __name__ == "__main__":  # python tests/test_architecture.py docs/img/layers.png
-    import sys
-
-    draw_layers(sys.argv[1] if len(sys.argv) > 1 else ROOT / "docs" / "img" / "layers.png")
