@@ -4,7 +4,7 @@ Not a test and not a timing: a refactor that claims to keep behaviour identical 
 the tree before the change (``--src`` of a git worktree of the old commit) and on the tree
 after it, then ``--compare`` the two output folders. Recorded per tree:
 
-- ``bench_<planner>/grasps.csv``: ``bayesgrasp benchmark`` (packed scenes, the side view, dex
+- ``bench_<planner>/{rounds,grasps}.csv``: ``bayesgrasp benchmark`` (packed scenes, the side view, dex
   noise, benchmark seed 0, ``--rounds`` rounds) for the planners vgn, antipodal, occupancy6,
   map4 and map6 with the shipped weights;
 - ``gen<dof>/``: ``bayesgrasp generate`` of two scenes whose proposal mixes the occupancy prior
@@ -143,8 +143,12 @@ def compare(a: Path, b: Path, atol: float) -> int:
     errs: list[str] = []
     n = 0
     for sub in sorted(p.name for p in a.iterdir()):
-        if sub.startswith("bench_"):
-            _cmp_values(_csv_rows(a / sub / "grasps.csv"), _csv_rows(b / sub / "grasps.csv"), atol, sub, errs)
+        if sub.startswith("bench_"):  # rounds.csv always; grasps.csv only when a grasp was attempted
+            for log in sorted({p.name for p in (a / sub).glob("*.csv")} | {p.name for p in (b / sub).glob("*.csv")}):
+                if not ((a / sub / log).is_file() and (b / sub / log).is_file()):
+                    errs.append(f"{sub}/{log}: only in {'before' if (a / sub / log).is_file() else 'after'}")
+                    continue
+                _cmp_values(_csv_rows(a / sub / log), _csv_rows(b / sub / log), atol, f"{sub}/{log}", errs)
         elif sub.startswith("gen"):
             _cmp_values(_h5_tree(a / sub), _h5_tree(b / sub), atol, sub, errs)
         elif sub == "plan.json":
