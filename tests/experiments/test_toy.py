@@ -76,5 +76,18 @@ def test_tiny_run_end_to_end_reports_everything():
 
 @pytest.mark.slow
 def test_reduced_budget_s1_reaches_small_mmd():
+    """At the reduced budget the learned posterior is the exact one in its means, in its shape, and
+    in its credible regions (docs/BENCHMARKS.md, toy problems: measured 0.00003 / 0.00009 / within
+    0.03 of the diagonal)."""
     res = run_toy(ToyConfig(problem="s1"))
-    assert res.summary()["mmd_linear_median"] < 0.01
+    summary = res.summary()
+    # Means: the seed's linear statistic below the seed's own reported 0.0028, a bound the
+    # exact-vs-exact noise floor leaves resolvable (the floor is well below it).
+    assert summary["mmd_linear_median"] < 0.0028, summary
+    assert summary["mmd_linear_exact_floor"] < 0.0028 / 10, summary
+    # Shape: a characteristic (Gaussian-kernel) MMD^2, which a posterior with the right mean but
+    # the wrong spread fails (the tiny budget's barely trained ratio scores ~0.5).
+    assert summary["mmd_gaussian_median"] < 0.003, summary
+    # Calibration: expected coverage on the diagonal (Monte Carlo error ~0.035 at 200 pairs).
+    gaps = [abs(c - lv) for c, lv in zip(res.coverage, res.coverage_levels)]
+    assert len(gaps) == 19 and max(gaps) < 0.12, list(zip(res.coverage_levels, res.coverage))
