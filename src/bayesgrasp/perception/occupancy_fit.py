@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from bayesgrasp._checks import check_positive, check_shape, check_tensor
 from bayesgrasp.rng import SeedLike, torch_generator
 
-if TYPE_CHECKING:  # the network's module imports nothing from here; the annotation only
+if TYPE_CHECKING:  # for the annotations only: no run-time import of the network's module
     from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
 
 __all__ = ["occupancy_iou", "occupancy_loss", "train_occupancy"]
