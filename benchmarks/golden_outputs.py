@@ -48,7 +48,7 @@ def _run(cmd: list[str], src: Path) -> None:
 
 def record(src: Path, out: Path, rounds: int, only: set[str] | None) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    exe = [sys.executable, "-m", "bayesgrasp"]
+    exe = [sys.executable, "-m", "bayesgrasp.cli"]
     for planner in PLANNERS:
         if only and planner not in only:
             continue
