@@ -144,7 +144,12 @@ def compare(a: Path, b: Path, atol: float) -> int:
     n = 0
     for sub in sorted(p.name for p in a.iterdir()):
         if sub.startswith("bench_"):
-            _cmp_values(_csv_rows(a / sub / "grasps.csv"), _csv_rows(b / sub / "grasps.csv"), atol, sub, errs)
+            for log in ("rounds.csv", "grasps.csv"):  # a run without a single attempt writes no grasps.csv
+                fa, fb = a / sub / log, b / sub / log
+                if fa.exists() != fb.exists():
+                    errs.append(f"{sub}/{log}: only in {'before' if fa.exists() else 'after'}")
+                elif fa.exists():
+                    _cmp_values(_csv_rows(fa), _csv_rows(fb), atol, f"{sub}/{log}", errs)
         elif sub.startswith("gen"):
             _cmp_values(_h5_tree(a / sub), _h5_tree(b / sub), atol, sub, errs)
         elif sub == "plan.json":
