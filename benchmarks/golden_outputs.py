@@ -105,6 +105,11 @@ def _cmp_values(a: Any, b: Any, atol: float, where: str, errs: list[str]) -> Non
                 errs.append(f"{where}.{k}: only in {'after' if k not in a else 'before'}")
                 continue
             _cmp_values(a[k], b[k], atol, f"{where}.{k}", errs)
+    elif isinstance(a, list) and isinstance(b, list) and any(isinstance(x, dict) for x in a + b):
+        if len(a) != len(b):
+            errs.append(f"{where}: {len(a)} vs {len(b)} rows")
+        for i, (ra, rb) in enumerate(zip(a, b)):  # rows (CSV lines, plans): field by field, to atol
+            _cmp_values(ra, rb, atol, f"{where}[{i}]", errs)
     elif isinstance(a, (list, tuple, np.ndarray)) or isinstance(b, (list, tuple, np.ndarray)):
         a_arr, b_arr = np.asarray(a), np.asarray(b)
         if a_arr.shape != b_arr.shape:
