@@ -14,8 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-#: The Panda hand's opening, metres (:class:`bayesgrasp.sim.gripper.PandaHand`).
-PANDA_OPENING = 0.08
+from bayesgrasp.geometry.hand import PANDA_MAX_OPENING as PANDA_OPENING  # the gripper spec's opening, metres
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,7 @@
-"""Rotation conversions (batched torch, differentiable). Quaternions are (x, y, z, w).
+"""Rotations (batched torch, differentiable). Quaternions are (x, y, z, w).
+
+The matrix <-> quaternion conversions live in :mod:`bayesgrasp.geometry.transforms`
+(:func:`quat_xyzw_to_matrix`, :func:`matrix_to_quat_xyzw`) and are re-exported here.
 
 Conventions:
 - A unit quaternion q and -q are the same rotation; ``matrix_to_quat_xyzw``
@@ -24,6 +27,7 @@ import math
 import torch
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp.geometry.transforms import _check_quat, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 __all__ = [
     "quat_xyzw_to_matrix",
@@ -43,89 +47,10 @@ __all__ = [
 ]
 
 
-def _check_quat(q: torch.Tensor, name: str) -> torch.Tensor:
-    check_tensor(q, name)
-    check_last_dim(q, 4, name)
-    check_finite(q, name)
-    n = torch.linalg.vector_norm(q.detach(), dim=-1)
-    if n.numel() and float(n.min()) < 1e-6:
-        raise ValueError(f"{name} holds a (near) zero quaternion; cannot normalise it")
-    return q
-
-
 def quat_xyzw_normalize(q: torch.Tensor) -> torch.Tensor:
     """Unit quaternion ``(*, 4)`` from a non-zero ``q`` ``(*, 4)``."""
     _check_quat(q, "q")
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-
-
-def quat_xyzw_to_matrix(quat_xyzw: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix ``(*, 3, 3)`` of ``quat_xyzw`` ``(*, 4)`` (normalised first)."""
-    _check_quat(quat_xyzw, "quat_xyzw")
-    q = quat_xyzw / torch.linalg.vector_norm(quat_xyzw, dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    rows = [
-        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
-
-
-def matrix_to_quat_xyzw(matrix: torch.Tensor, *, atol: float = 1e-3) -> torch.Tensor:
-    """Unit quaternion ``(*, 4)`` (with ``w >= 0``) of a rotation ``matrix`` ``(*, 3, 3)``.
-
-    Uses Shepperd's method: of the four algebraically equivalent formulas the one
-    with the largest square root is taken per element, so no division by a small
-    number happens anywhere on SO(3) (also at 180 degree rotations).
-
-    Raises:
-        ValueError: wrong shape, non-finite entries, or a matrix that is not a
-            proper rotation within ``atol`` (``|R^T R - I|_max`` or ``det`` off 1).
-    """
-    check_tensor(matrix, "matrix")
-    if matrix.dim() < 2 or tuple(matrix.shape[-2:]) != (3, 3):
-        raise ValueError(f"matrix must have shape (..., 3, 3), got {tuple(matrix.shape)}")
-    check_finite(matrix, "matrix")
-    eye = torch.eye(3, dtype=matrix.dtype, device=matrix.device)
-    md = matrix.detach()
-    orth = (md.transpose(-1, -2) @ md - eye).abs().amax(dim=(-2, -1))
-    det = torch.linalg.det(md)
-    if matrix.numel() and (float(orth.max()) > atol or float((det - 1).abs().max()) > atol):
-        raise ValueError(
-            "matrix must be a rotation (orthonormal, det +1) within atol="
-            f"{atol:g}; got max |R^T R - I| = {float(orth.max()):.3g}, "
-            f"det in [{float(det.min()):.4g}, {float(det.max()):.4g}]"
-        )
-    m = matrix
-    r00, r01, r02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    r10, r11, r12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    r20, r21, r22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    # 4 * (w^2, x^2, y^2, z^2)
-    sq4 = torch.stack(
-        [1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22],
-        dim=-1,
-    )
-    # The chosen candidate has sq4 >= 1, so clamping others keeps sqrt/divide finite
-    # (and their gradients too) without changing the selected value.
-    root = torch.sqrt(sq4.clamp_min(0.25))  # 2|w|, 2|x|, 2|y|, 2|z|
-    cand = torch.stack(
-        [
-            torch.stack([r21 - r12, r02 - r20, r10 - r01, root[..., 0] ** 2], dim=-1),
-            torch.stack([root[..., 1] ** 2, r01 + r10, r02 + r20, r21 - r12], dim=-1),
-            torch.stack([r01 + r10, root[..., 2] ** 2, r12 + r21, r02 - r20], dim=-1),
-            torch.stack([r02 + r20, r12 + r21, root[..., 3] ** 2, r10 - r01], dim=-1),
-        ],
-        dim=-2,
-    ) / (2.0 * root.unsqueeze(-1))  # (*, 4 candidates, 4 components x y z w)
-    best = sq4.argmax(dim=-1)
-    idx = best[..., None, None].expand(*best.shape, 1, 4)
-    q = torch.gather(cand, -2, idx).squeeze(-2)
-    q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-    return torch.where(q[..., 3:4] < 0, -q, q)
 
 
 def quat_xyzw_multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:

@@ -1,12 +1,24 @@
-"""Rigid transforms ``T_a_b`` (4x4, NumPy float64): the one check, inverse, translation, camera aim and quaternions.
+"""Rigid transforms ``T_a_b`` and rotation conversions: the one source (NumPy and torch).
 
 ``T_a_b`` maps points in frame b to frame a (docs/ARCHITECTURE.md, conventions).
 Every module that takes a pose validates it with :func:`check_transform` (one
-tolerance, :data:`TRANSFORM_ATOL`); cameras are aimed with :func:`look_at` (one
-behaviour in the degenerate case). :func:`matrix_to_quat_xyzw_np` /
-:func:`quat_xyzw_to_matrix_np` are the NumPy rotation conversions; the batched,
-differentiable torch ones are :func:`bayesgrasp.geometry.rotations.matrix_to_quat_xyzw`
-/ :func:`~bayesgrasp.geometry.rotations.quat_xyzw_to_matrix` (the same formulas).
+tolerance, :data:`TRANSFORM_ATOL`); rigid inverses are :func:`invert_transform`;
+cameras are aimed with :func:`look_at` (one behaviour in the degenerate case).
+Quaternions are (x, y, z, w). Rotation conversions, one implementation each:
+
+- NumPy, float64: :func:`matrix_to_quat_xyzw_np` (Shepperd's method; with
+  ``canonical=False`` the branch rule and sign the simulator has always been
+  fed, :func:`bayesgrasp.sim.gripper.matrix_to_pose`) and :func:`quat_xyzw_to_matrix_np`;
+- torch, batched and differentiable: :func:`matrix_to_quat_xyzw` and
+  :func:`quat_xyzw_to_matrix` (re-exported by :mod:`bayesgrasp.geometry.rotations`).
+
+PyBullet's own quaternion-to-matrix (``pybullet.getMatrixFromQuaternion``, in
+:func:`bayesgrasp.sim.gripper.pose_to_matrix`) stays the simulator's: the poses it
+reads back must round-trip through its arithmetic. The networks' quaternion
+embedding (:func:`bayesgrasp.nre.embeddings.quat_xyzw_to_matrix_flat`) is a layer
+of the shipped models (homogeneous in q, any scale), not a frame conversion.
+
+This is the lowest layer: it imports nothing of bayesgrasp but :mod:`bayesgrasp._checks`.
 """
 
 from __future__ import annotations
@@ -15,13 +27,18 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import torch
+
+from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
 
 __all__ = [
     "TRANSFORM_ATOL",
     "check_transform",
     "invert_transform",
     "look_at",
+    "matrix_to_quat_xyzw",
     "matrix_to_quat_xyzw_np",
+    "quat_xyzw_to_matrix",
     "quat_xyzw_to_matrix_np",
     "translation",
 ]
@@ -69,7 +86,7 @@ def check_transform(T: object, name: str = "T", *, batch: bool = False) -> np.nd
 
 
 def invert_transform(T: np.ndarray) -> np.ndarray:
-    """Inverse of a (4, 4) rigid transform: ``R^T``, ``-R^T t``."""
+    """Inverse ``T_b_a`` (4, 4) of a rigid transform ``T_a_b`` (4, 4): ``R^T``, ``-R^T t`` (not checked)."""
     inv = np.eye(4)
     inv[:3, :3] = T[:3, :3].T
     inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
@@ -91,8 +108,10 @@ def look_at(
     """OpenCV ``T_world_camera`` (4, 4) at ``eye`` looking at ``target``.
 
     The camera's +z points at the target and the image's "up" (-y) leans
-    towards ``up``; when the view is parallel to ``up``, world +y is used
-    instead (so top-down views are defined).
+    towards ``up``. Degenerate case: when the view is parallel to ``up``
+    (``|z x up| < 1e-6``), world +y takes the place of ``up``, so a camera
+    straight above the target is defined: its image x axis is ``z x (0, 1, 0)``
+    (world +x for a camera looking straight down). It is never an error.
 
     Raises:
         ValueError: an argument is not 3 finite numbers, or ``eye`` and
@@ -118,21 +137,37 @@ def look_at(
     return T
 
 
-def matrix_to_quat_xyzw_np(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), ``w >= 0``, of a (3, 3) rotation ``R`` (Shepperd's branch choice).
+def matrix_to_quat_xyzw_np(R: np.ndarray, *, canonical: bool = True) -> np.ndarray:
+    """Unit quaternion (4,) (x, y, z, w) of a (3, 3) rotation ``R`` (Shepperd's method).
 
-    Of the four equivalent formulas, the one whose square root is largest is
-    taken, so nothing is divided by a small number anywhere on SO(3).
+    Of the four equivalent formulas, one whose square root is large is taken, so
+    nothing is divided by a small number anywhere on SO(3) (180-degree turns included).
+
+    Args:
+        R: (3, 3) rotation matrix (not checked; see :func:`check_transform`).
+        canonical: True (default): the largest root's formula (ties: w, x, y, z
+            first) and the representative with ``w >= 0``, as the torch
+            :func:`matrix_to_quat_xyzw`. False: the form the simulator has always
+            been fed (:func:`bayesgrasp.sim.gripper.matrix_to_pose`): the trace
+            formula whenever ``tr > 0``, else the largest diagonal entry (strict
+            comparisons), and the sign as it comes. Both are the same rotation; the
+            simulator's poses keep their bits so that lift outcomes stay identical
+            (handing PyBullet the canonical one changes 1 lift in 500 by 0.1 mm).
     """
     tr = R[0, 0] + R[1, 1] + R[2, 2]
-    diag = (R[0, 0], R[1, 1], R[2, 2])
-    if tr >= max(diag):
+    if canonical:
+        diag = (R[0, 0], R[1, 1], R[2, 2])
+        branch = 0 if tr >= max(diag) else 1 if diag[0] >= diag[1] and diag[0] >= diag[2] else \
+            2 if diag[1] >= diag[2] else 3
+    else:
+        branch = 0 if tr > 0 else 1 if R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2] else 2 if R[1, 1] > R[2, 2] else 3
+    if branch == 0:
         s = 2.0 * math.sqrt(max(tr + 1.0, 0.0))
         q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif diag[0] >= diag[1] and diag[0] >= diag[2]:
+    elif branch == 1:
         s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
         q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif diag[1] >= diag[2]:
+    elif branch == 2:
         s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
         q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
     else:
@@ -140,7 +175,7 @@ def matrix_to_quat_xyzw_np(R: np.ndarray) -> np.ndarray:
         q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
     qa = np.asarray(q, dtype=np.float64)
     qa /= np.linalg.norm(qa)
-    return -qa if qa[3] < 0 else qa
+    return -qa if canonical and qa[3] < 0 else qa
 
 
 def quat_xyzw_to_matrix_np(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -156,3 +191,83 @@ def quat_xyzw_to_matrix_np(quat_xyzw: np.ndarray) -> np.ndarray:
         axis=-1,
     )  # fmt: skip
     return R.reshape(*q.shape[:-1], 3, 3)
+
+
+# --------------------------------------------------------------- torch (batched)
+def _check_quat(q: torch.Tensor, name: str) -> torch.Tensor:
+    check_tensor(q, name)
+    check_last_dim(q, 4, name)
+    check_finite(q, name)
+    n = torch.linalg.vector_norm(q.detach(), dim=-1)
+    if n.numel() and float(n.min()) < 1e-6:
+        raise ValueError(f"{name} holds a (near) zero quaternion; cannot normalise it")
+    return q
+
+
+def quat_xyzw_to_matrix(quat_xyzw: torch.Tensor) -> torch.Tensor:
+    """Rotation matrix ``(*, 3, 3)`` of ``quat_xyzw`` ``(*, 4)`` (normalised first)."""
+    _check_quat(quat_xyzw, "quat_xyzw")
+    q = quat_xyzw / torch.linalg.vector_norm(quat_xyzw, dim=-1, keepdim=True)
+    x, y, z, w = q.unbind(-1)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    rows = [
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    ]  # fmt: skip
+    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def matrix_to_quat_xyzw(matrix: torch.Tensor, *, atol: float = 1e-3) -> torch.Tensor:
+    """Unit quaternion ``(*, 4)`` (with ``w >= 0``) of a rotation ``matrix`` ``(*, 3, 3)``.
+
+    Uses Shepperd's method: of the four algebraically equivalent formulas the one
+    with the largest square root is taken per element, so no division by a small
+    number happens anywhere on SO(3) (also at 180 degree rotations).
+
+    Raises:
+        ValueError: wrong shape, non-finite entries, or a matrix that is not a
+            proper rotation within ``atol`` (``|R^T R - I|_max`` or ``det`` off 1).
+    """
+    check_tensor(matrix, "matrix")
+    if matrix.dim() < 2 or tuple(matrix.shape[-2:]) != (3, 3):
+        raise ValueError(f"matrix must have shape (..., 3, 3), got {tuple(matrix.shape)}")
+    check_finite(matrix, "matrix")
+    eye = torch.eye(3, dtype=matrix.dtype, device=matrix.device)
+    md = matrix.detach()
+    orth = (md.transpose(-1, -2) @ md - eye).abs().amax(dim=(-2, -1))
+    det = torch.linalg.det(md)
+    if matrix.numel() and (float(orth.max()) > atol or float((det - 1).abs().max()) > atol):
+        raise ValueError(
+            "matrix must be a rotation (orthonormal, det +1) within atol="
+            f"{atol:g}; got max |R^T R - I| = {float(orth.max()):.3g}, "
+            f"det in [{float(det.min()):.4g}, {float(det.max()):.4g}]"
+        )
+    m = matrix
+    r00, r01, r02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    r10, r11, r12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    r20, r21, r22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    # 4 * (w^2, x^2, y^2, z^2)
+    sq4 = torch.stack(
+        [1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22],
+        dim=-1,
+    )
+    # The chosen candidate has sq4 >= 1, so clamping others keeps sqrt/divide finite
+    # (and their gradients too) without changing the selected value.
+    root = torch.sqrt(sq4.clamp_min(0.25))  # 2|w|, 2|x|, 2|y|, 2|z|
+    cand = torch.stack(
+        [
+            torch.stack([r21 - r12, r02 - r20, r10 - r01, root[..., 0] ** 2], dim=-1),
+            torch.stack([root[..., 1] ** 2, r01 + r10, r02 + r20, r21 - r12], dim=-1),
+            torch.stack([r01 + r10, root[..., 2] ** 2, r12 + r21, r02 - r20], dim=-1),
+            torch.stack([r02 + r20, r12 + r21, root[..., 3] ** 2, r10 - r01], dim=-1),
+        ],
+        dim=-2,
+    ) / (2.0 * root.unsqueeze(-1))  # (*, 4 candidates, 4 components x y z w)
+    best = sq4.argmax(dim=-1)
+    idx = best[..., None, None].expand(*best.shape, 1, 4)
+    q = torch.gather(cand, -2, idx).squeeze(-2)
+    q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
+    return torch.where(q[..., 3:4] < 0, -q, q)

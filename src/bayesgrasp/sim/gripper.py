@@ -48,7 +48,7 @@ from bayesgrasp.geometry.hand import (
     PANDA_MAX_OPENING,
     PANDA_PALM_Z,
 )
-from bayesgrasp.geometry.transforms import check_transform, invert_transform, translation
+from bayesgrasp.geometry.transforms import check_transform, invert_transform, matrix_to_quat_xyzw_np, translation
 from bayesgrasp.sim.world import World
 
 #: Controllers a :class:`GripperSpec` may name.
@@ -94,30 +94,11 @@ def pose_to_matrix(pos: Sequence[float], quat_xyzw: Sequence[float]) -> np.ndarr
 def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
     """Position (3,) and ``quat_xyzw`` (4,) lists of a (4, 4) rigid transform: what PyBullet is given.
 
-    Its own Shepperd branch rule (``tr > 0`` first) and no sign convention, unlike
-    :func:`bayesgrasp.geometry.transforms.matrix_to_quat_xyzw_np` (``w >= 0``): the
-    simulator has always been fed these quaternions, and handing it the other
-    converter's changes a lift's outcome (1 width in 500 trials by 0.1 mm), so
-    the two stay apart until the lift results are re-baselined.
+    The quaternion is :func:`bayesgrasp.geometry.transforms.matrix_to_quat_xyzw_np` with
+    ``canonical=False``: the branch rule and sign the simulator has always been fed, so
+    that lift outcomes stay bit for bit what they were (see there).
     """
-    R = T[:3, :3]
-    # Shepperd's method: pick the largest diagonal term for numerical stability.
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s)
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = (0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s)
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = ((R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = ((R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s)
-    qa = np.asarray(q)
-    qa /= np.linalg.norm(qa)
-    return T[:3, 3].tolist(), qa.tolist()
+    return T[:3, 3].tolist(), matrix_to_quat_xyzw_np(T[:3, :3], canonical=False).tolist()
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,6 @@ __all__ = [
     "as_array",
     "check_unit_rows",
     "canonicalize_quat_xyzw",
-    "quat_xyzw_to_matrix_np",
     "approach_directions",
     "direction_to_lonlat",
     "spherical_kde",
@@ -99,11 +98,6 @@ def canonicalize_quat_xyzw(quat_xyzw: np.ndarray) -> np.ndarray:
     return q * sign[..., None]
 
 
-def quat_xyzw_to_matrix_np(quat_xyzw: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(*, 3, 3)`` of quaternions ``(*, 4)`` (x, y, z, w), normalised first."""
-    return transforms.quat_xyzw_to_matrix_np(quat_xyzw / np.linalg.norm(quat_xyzw, axis=-1, keepdims=True))
-
-
 def approach_directions(quat_xyzw: object, approach_axis: str = "z") -> np.ndarray:
     """World direction ``(N, 3)`` of the grasp frame's ``approach_axis`` rotated by ``quat_xyzw`` ``(N, 4)``.
 
@@ -117,7 +111,8 @@ def approach_directions(quat_xyzw: object, approach_axis: str = "z") -> np.ndarr
     if approach_axis not in _AXES:
         raise ValueError(f"approach_axis must be 'x', 'y' or 'z', got {approach_axis!r}")
     q = check_unit_rows(as_array(quat_xyzw, "quat_xyzw", last_dim=4, ndim=2), "quat_xyzw")
-    return quat_xyzw_to_matrix_np(q)[..., :, _AXES[approach_axis]]
+    R = transforms.quat_xyzw_to_matrix_np(q / np.linalg.norm(q, axis=-1, keepdims=True))
+    return R[..., :, _AXES[approach_axis]]
 
 
 def direction_to_lonlat(directions: object) -> tuple[np.ndarray, np.ndarray]:
