@@ -77,7 +77,7 @@ def scene_grasps(world: World, seed: int, jitter: float, n_max: int) -> list[np.
     """(4, 4) grasps for one scene: antipodal ones and jittered copies (seeded by ``seed``)."""
     rng = numpy_rng(seed)
     obs = observe(world, RoundConfig(views="six"), rng)
-    points, normals = obs.point_cloud()
+    points, normals = obs.points_with_normals()
     if len(points) < 20:
         return []
     gs = antipodal_grasps(points, normals, rng=rng, n_samples=300)[:n_max]

@@ -8,7 +8,7 @@ mode, side view, dex noise seeded by the scene index, so the true k is known) th
   scale-corrected table (``perception.table.estimate_table``), and the error of the estimated k;
 - how often a lone object (each object of the scene with the others removed) is judged empty by
   the earlier rule (fewer than 10 points above the known table + 5 mm) and by the present one
-  (``benchmark.planner.Observation.is_empty``: a cluster standing >= 1 cm above the fitted table);
+  (``planning.Observation.is_empty``: a cluster standing >= 1 cm above the fitted table);
 - how often an empty table is judged non-empty by each rule (table points taken for matter).
 
 Run:  python benchmarks/bench_table.py --scenes 50       (about 5 minutes on one core)

@@ -12,15 +12,16 @@ pytest.importorskip("ompl")
 
 from bayesgrasp.benchmark.arm_execution import ArmAttemptRecord, arm_summary_table  # noqa: E402
 from bayesgrasp.benchmark.metrics import read_log  # noqa: E402
-from bayesgrasp.benchmark.planner import Grasp, Observation  # noqa: E402
+from bayesgrasp.benchmark.planner import Grasp, Observation, SimulatorState, privileged  # noqa: E402
 from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark, run_round  # noqa: E402
 
 CONFIG = RoundConfig(n_objects=3, object_set="blocks", image_scale=0.25, arm="ur5")
 
 
-def top_of_first_block(observation: Observation) -> list[Grasp]:
+@privileged
+def top_of_first_block(observation: Observation, state: SimulatorState) -> list[Grasp]:
     """A top-down grasp on the first block from the true pose (fingertips 3 cm below its top), then one out of reach."""
-    world = observation.truth["world"]
+    world = state.world
     body = world.bodies[0]
     pos, _ = world.get_pose(body)
     lo, hi = world.get_aabb(body)
@@ -29,14 +30,14 @@ def top_of_first_block(observation: Observation) -> list[Grasp]:
     T[:3, 3] = (pos[0], pos[1], hi[2] + 0.02)
     far = T.copy()
     far[0, 3] = 1.5
-    return [Grasp.from_matrix(far, 0.08, 0.9, "top"), Grasp.from_matrix(T, 0.08, 0.5, "top")]
+    return [Grasp(far, 0.08, 0.9, "top"), Grasp(T, 0.08, 0.5, "top")]
 
 
 top_of_first_block.name = "top"  # type: ignore[attr-defined]
 
 
 def out_of_reach(observation: Observation) -> list[Grasp]:
-    return [Grasp([1.5, 0.15, 0.1], [1.0, 0.0, 0.0, 0.0], 0.08, 0.5, "far")]
+    return [Grasp.from_pose([1.5, 0.15, 0.1], [1.0, 0.0, 0.0, 0.0], 0.08, 0.5, "far")]
 
 
 out_of_reach.name = "far"  # type: ignore[attr-defined]

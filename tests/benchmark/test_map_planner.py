@@ -93,19 +93,20 @@ def test_mle_objective_ranks_by_ratio(model6, thin_box_observation):
 
 def test_empty_observation_gives_no_grasp(model6):
     K = np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]])
-    obs = Observation(np.full((1, 48, 64), np.nan, np.float32), K, np.eye(4)[None])
+    obs = Observation(np.full((1, 48, 64), 0.5, np.float32), K, np.eye(4)[None])  # nothing in the workspace
     planner = MAPPlanner(model6, seed=0, **TINY)
     out = planner(obs)
     assert len(out) == 0 and out.best is None and planner.last_plan is None
 
 
 def test_planning_observation_drops_empty_views(thin_box_observation):
-    obs = Observation(np.concatenate([thin_box_observation.depths, np.full_like(thin_box_observation.depths[:1], np.nan)]),
-                      thin_box_observation.K,
-                      np.concatenate([thin_box_observation.T_world_cameras, np.eye(4)[None]]))
+    obs = Observation(np.concatenate([thin_box_observation.depth, np.full_like(thin_box_observation.depth[:1], np.nan)]),
+                      thin_box_observation.K[0],
+                      np.concatenate([thin_box_observation.T_world_camera, np.eye(4)[None]]))
     p = planning_observation(obs)
     assert p.n_views == thin_box_observation.n_views
-    assert np.allclose(p.T_world_camera, thin_box_observation.T_world_cameras)
+    assert np.allclose(p.T_world_camera, thin_box_observation.T_world_camera)
+    assert planning_observation(thin_box_observation) is thin_box_observation
 
 
 def test_bad_arguments(model6, thin_box_observation):

@@ -1,4 +1,4 @@
-"""The planner interface: Grasp / PlannerOutput contracts and every planner satisfying it."""
+"""The planner interface: Grasp / PlannerOutput contracts, privileged state, and every planner satisfying it."""
 
 from __future__ import annotations
 
@@ -14,10 +14,15 @@ from bayesgrasp.benchmark.planner import (
     Observation,
     Planner,
     PlannerOutput,
+    SimulatorState,
+    is_privileged,
     planner_name,
+    privileged,
     run_planner,
     time_planner,
 )
+from bayesgrasp.planning import Grasp as PlanningGrasp
+from bayesgrasp.planning import Observation as PlanningObservation
 from bayesgrasp.benchmark.vgn import VGNPlanner, default_weights_path
 from bayesgrasp.geometry.rotations import matrix_to_quat_xyzw, quat_xyzw_angle
 
@@ -36,8 +41,9 @@ def test_grasp_matrix_round_trip_matches_rotations_module() -> None:
         T = np.eye(4)
         T[:3, :3] = _random_rotation(rng)
         T[:3, 3] = rng.uniform(0, 0.3, size=3)
-        g = Grasp.from_matrix(T, 0.04, 0.5, "test")
-        np.testing.assert_allclose(g.T_world_grasp, T, atol=1e-9)
+        g = Grasp(T, 0.04, 0.5, "test")
+        assert np.array_equal(g.T_world_grasp, T)  # the pose travels as it is
+        np.testing.assert_allclose(g.position, T[:3, 3], atol=0)
         q_ref = matrix_to_quat_xyzw(torch.from_numpy(T[:3, :3]))
         assert float(quat_xyzw_angle(torch.from_numpy(g.quat_xyzw), q_ref)) < 1e-6
         np.testing.assert_allclose(g.approach, T[:3, 2], atol=1e-9)
@@ -46,7 +52,7 @@ def test_grasp_matrix_round_trip_matches_rotations_module() -> None:
 
 def test_top_down_quaternion_convention() -> None:
     # (1, 0, 0, 0) is Rx(pi): approach straight down, closing axis along -y.
-    g = Grasp([0.1, 0.1, 0.1], [1.0, 0.0, 0.0, 0.0], 0.05, 0.9)
+    g = Grasp.from_pose([0.1, 0.1, 0.1], [1.0, 0.0, 0.0, 0.0], 0.05, 0.9)
     np.testing.assert_allclose(g.approach, [0, 0, -1], atol=1e-12)
     np.testing.assert_allclose(g.closing_axis, [0, -1, 0], atol=1e-12)
 
@@ -60,26 +66,36 @@ def test_top_down_quaternion_convention() -> None:
         ({"width": -0.01}, "width"),
         ({"score": 1.5}, "score"),
         ({"score": float("nan")}, "score"),
+        ({"success_probability": -0.1}, "success_probability"),
     ],
 )
 def test_grasp_rejects_bad_input(kwargs: dict, match: str) -> None:
     base = {"position": [0.1, 0.1, 0.1], "quat_xyzw": [0, 0, 0, 1.0], "width": 0.04, "score": 0.5}
     base.update(kwargs)
     with pytest.raises(ValueError, match=match):
-        Grasp(**base)
+        Grasp.from_pose(**base)
 
 
-def test_from_matrix_rejects_non_rigid() -> None:
+def test_grasp_rejects_a_non_rigid_pose() -> None:
     T = np.eye(4)
     T[0, 0] = 2.0
     with pytest.raises(ValueError, match="T_world_grasp"):
-        Grasp.from_matrix(T, 0.04, 0.5)
+        Grasp(T, 0.04, 0.5)
     with pytest.raises(ValueError, match="T_world_grasp"):
-        Grasp.from_matrix(np.eye(3), 0.04, 0.5)
+        Grasp(np.eye(3), 0.04, 0.5)
+
+
+def test_one_grasp_and_one_observation_type() -> None:
+    assert Grasp is PlanningGrasp and Observation is PlanningObservation
+    q = np.array([0.0, -0.6, 0.0, -0.8])  # w < 0: a quaternion given is reported as given
+    g = Grasp.from_pose([0.1, 0.1, 0.1], q, 0.04, 0.5)
+    np.testing.assert_array_equal(g.quat_xyzw, q)
+    assert Grasp(g.T_world_grasp, 0.04).quat_xyzw[3] > 0  # from a matrix: w >= 0
+    assert not g.T_world_grasp.flags.writeable
 
 
 def _g(score: float) -> Grasp:
-    return Grasp([0.1, 0.1, 0.1], [0, 0, 0, 1.0], 0.04, score, "t")
+    return Grasp.from_pose([0.1, 0.1, 0.1], [0, 0, 0, 1.0], 0.04, score, "t")
 
 
 def test_planner_output_must_be_ranked_and_consistent() -> None:
@@ -98,7 +114,7 @@ def test_run_planner_ranks_a_bare_sequence_and_times_it() -> None:
     def unranked(observation: Observation) -> list[Grasp]:
         return [_g(0.2), _g(0.7), _g(0.5)]
 
-    obs = Observation(np.full((4, 4), np.nan, dtype=np.float32), np.eye(3), np.eye(4))
+    obs = Observation(np.full((4, 4), 0.5, dtype=np.float32), np.eye(3), np.eye(4))
     out = run_planner(unranked, obs)
     assert list(out.scores) == [0.7, 0.5, 0.2]
     assert out.planning_time_s >= 0
@@ -107,17 +123,40 @@ def test_run_planner_ranks_a_bare_sequence_and_times_it() -> None:
         run_planner(lambda o: None, obs)
 
 
+def test_only_privileged_planners_get_the_simulator_state() -> None:
+    obs = Observation(np.full((4, 4), 0.5, dtype=np.float32), np.eye(3), np.eye(4))
+    state = SimulatorState(world="w", gripper="g", record="r")
+    seen = []
+
+    @privileged
+    def oracle(observation: Observation, st: SimulatorState) -> list[Grasp]:
+        seen.append(st)
+        return [_g(0.5)]
+
+    def plain(observation: Observation) -> list[Grasp]:
+        return [_g(0.5)]
+
+    assert is_privileged(oracle) and not is_privileged(plain)
+    assert len(run_planner(oracle, obs, state=state)) == 1 and seen == [state]
+    assert len(run_planner(plain, obs, state=state)) == 1  # called on the observation alone
+    with pytest.raises(TypeError, match="privileged"):
+        run_planner(oracle, obs)
+    assert not hasattr(obs, "truth")
+
+
 def test_observation_validation_and_empty() -> None:
-    with pytest.raises(ValueError, match="T_world_cameras"):
-        Observation(np.zeros((2, 4, 4), np.float32), np.eye(3), np.eye(4))
+    with pytest.raises(ValueError, match="T_world_camera"):
+        Observation(np.full((2, 4, 4), 0.5, np.float32), np.eye(3), np.eye(4))
     with pytest.raises(ValueError, match="K"):
-        Observation(np.zeros((4, 4), np.float32), np.eye(4), np.eye(4))
-    empty = Observation(np.full((8, 8), np.nan, dtype=np.float32), np.eye(3), np.eye(4))
-    assert empty.is_empty()
+        Observation(np.full((4, 4), 0.5, np.float32), np.eye(4), np.eye(4))
+    with pytest.raises(ValueError, match="no valid pixel"):  # the planning observation's rule
+        Observation(np.full((8, 8), np.nan, dtype=np.float32), np.eye(3), np.eye(4))
+    flat = Observation(np.full((8, 8), 0.5, dtype=np.float32), np.eye(3), np.eye(4))  # no table, nothing on it
+    assert flat.is_empty()
 
 
 def test_observation_point_cloud_lies_on_the_box(thin_box_observation: Observation, thin_box) -> None:
-    pts, nrm = thin_box_observation.point_cloud()
+    pts, nrm = thin_box_observation.points_with_normals()
     assert pts.shape[0] > 1000 and nrm.shape == pts.shape
     assert np.abs(thin_box.surface_distance(pts)).max() < 1e-4
     np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-9)

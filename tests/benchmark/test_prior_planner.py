@@ -98,8 +98,8 @@ def test_occupancy6_scores_by_occupancy_sorted(network, thin_box, thin_box_obser
 
 
 def test_occupancy_empty_observation_gives_no_grasp(network):
-    obs = Observation(np.full((1, 48, 64), np.nan, np.float32), np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
-                      np.eye(4)[None])
+    obs = Observation(np.full((1, 48, 64), 0.5, np.float32), np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
+                      np.eye(4)[None])  # nothing in the workspace
     out = OccupancyPriorPlanner(0, network=network)(obs)
     assert len(out) == 0 and out.best is None
 

@@ -10,14 +10,15 @@ import pytest
 pytest.importorskip("pybullet")
 
 from bayesgrasp.benchmark.metrics import read_grasp_log, read_round_log, write_csv  # noqa: E402
-from bayesgrasp.benchmark.planner import Grasp, Observation  # noqa: E402
+from bayesgrasp.benchmark.planner import Grasp, Observation, SimulatorState, privileged  # noqa: E402
 from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark, run_round, scene_seed  # noqa: E402
 
 #: Three blocks per round, low-resolution side view: the loop's logic, not the camera, is under test.
 CONFIG = RoundConfig(n_objects=3, object_set="blocks", image_scale=0.25)
 
 
-def oracle(observation: Observation) -> list[Grasp]:
+@privileged
+def oracle(observation: Observation, state: SimulatorState) -> list[Grasp]:
     """Top-down grasps from the true object poses, each checked by a (restored) lift test first.
 
     Candidates close along the horizontal projection of each body axis, fingertips up to 3 cm below
@@ -26,7 +27,7 @@ def oracle(observation: Observation) -> list[Grasp]:
     from bayesgrasp.sim.gripper import pose_to_matrix
     from bayesgrasp.sim.lift import lift_test
 
-    world, gripper = observation.truth["world"], observation.truth["gripper"]
+    world, gripper = state.world, state.gripper
     for body in world.bodies:
         pos, quat = world.get_pose(body)
         R = pose_to_matrix(pos, quat)[:3, :3]
@@ -42,7 +43,7 @@ def oracle(observation: Observation) -> list[Grasp]:
             T[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
             T[:3, 3] = [pos[0], pos[1], hi[2] + 0.05 - min(0.03, hi[2] - lo[2] - 0.01)]
             if lift_test(world, gripper, T, abort_on_contact=False).label:
-                return [Grasp.from_matrix(T, 0.08, 1.0, "oracle")]
+                return [Grasp(T, 0.08, 1.0, "oracle")]
     return []
 
 
@@ -51,7 +52,7 @@ oracle.name = "oracle"  # type: ignore[attr-defined]
 
 def always_fails(observation: Observation) -> list[Grasp]:
     """A top-down grasp in empty air above a table corner: closes on nothing."""
-    return [Grasp([0.03, 0.03, 0.25], [1.0, 0.0, 0.0, 0.0], 0.08, 0.5, "fails")]
+    return [Grasp.from_pose([0.03, 0.03, 0.25], [1.0, 0.0, 0.0, 0.0], 0.08, 0.5, "fails")]
 
 
 always_fails.name = "fails"  # type: ignore[attr-defined]
@@ -150,9 +151,10 @@ def test_benchmark_metrics_reproducibility_and_resume(tmp_path) -> None:
     write_csv(tmp_path / "b" / "rounds.csv", rounds[:1])
     calls = []
 
-    def counting(observation: Observation) -> list[Grasp]:
+    @privileged
+    def counting(observation: Observation, state: SimulatorState) -> list[Grasp]:
         calls.append(1)
-        return oracle(observation)
+        return oracle(observation, state)
 
     counting.name = "oracle"  # type: ignore[attr-defined]
     run_benchmark(lambda s: counting, CONFIG, [0, 1], 1, tmp_path / "b")

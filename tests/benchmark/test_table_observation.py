@@ -36,7 +36,7 @@ def test_noisy_empty_table_is_empty_and_a_low_box_is_not(rendered):
         assert e.is_empty(10)  # RoundConfig.min_points
         b = Observation(dex(box, seed)[None], K, T[None])
         assert not b.is_empty(), b.detect_objects().describe()
-        pts, nrm = b.point_cloud()
+        pts, nrm = b.points_with_normals()
         assert pts.shape == nrm.shape and pts.shape[0] > 0
         assert abs(np.median(pts[:, 2]) - 0.065) < 0.008  # the box's points, not the table's
 
@@ -50,13 +50,14 @@ def test_scale_factors_are_recorded_and_match_the_planning_decision(rendered):
     assert not obs.is_empty()
     assert abs(obs.metadata["table_scale"][0] / k - 1.0) < 0.005
     plan_obs = PlanningObservation(noisy[None], K, T[None])
+    assert PlanningObservation is Observation  # one observation type
     assert plan_obs.detect_objects() == obs.detect_objects()
 
 
 def test_known_table_mode_and_tsdf_stay_raw(rendered):
     K, T, empty, box = rendered
     obs = Observation((box * 0.96)[None], K, T[None], estimate_table=False)
-    obs.point_cloud()
+    obs.points_with_normals()
     assert obs.metadata["table_scale"] == [1.0] and obs.metadata["table"][0]["reason"] == "disabled"
     fitted = Observation((box * 0.96)[None], K, T[None])
     # VGN's TSDF is fused from the raw depth either way.

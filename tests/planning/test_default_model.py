@@ -78,7 +78,7 @@ def test_posterior_samples_concentrate_on_the_objects(model):
 
         boxes = [pb.getAABB(b, physicsClientId=world.client) for b in world.bodies]
         bench_obs = observe(world, RoundConfig(noise="dex"), 0)
-    obs = Observation(bench_obs.depths, bench_obs.K, bench_obs.T_world_cameras)
+    obs = bench_obs  # the benchmark renders the one Observation type
     result = plan(obs, model, generator=1, n_posterior_samples=200, hmc_burn_in=50)
     c = grasp_point(result.samples.to(torch.float64), model.fingertip_offset).numpy()
     inside = np.zeros(len(c), bool)

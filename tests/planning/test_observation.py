@@ -96,3 +96,21 @@ def test_from_world_renders_the_simulator():
     P = obs.point_cloud(1024, rng=0)
     assert np.all(np.abs(P[:, 0] - 0.15) <= 0.021) and np.all(np.abs(P[:, 1] - 0.15) <= 0.031)
     assert np.all(P[:, 2] <= 0.101)
+
+
+def test_each_planner_representation_is_computed_once_and_empty_views_are_skipped():
+    d, T = view((0.15, -0.3, 0.45))
+    obs = Observation(np.stack([d, np.full_like(d, np.nan)]), K, np.stack([T, T]))  # one view saw nothing
+    assert obs.views_with_depth().tolist() == [True, False]
+    assert not obs.is_empty() and len(obs.metadata["table_scale"]) == 1
+    pts, nrm = obs.points_with_normals()
+    assert pts.shape == nrm.shape and pts.shape[0] > 100 and pts.dtype == np.float64
+    assert obs.points_with_normals()[0] is pts and obs.tsdf() is obs.tsdf()  # cached
+    assert obs.table_views()[0][0] is obs.table_views()[0][0]
+    one = Observation(d, K, T)
+    assert np.array_equal(obs.point_cloud(512, rng=3), one.point_cloud(512, rng=3))
+    assert np.array_equal(obs.tsdf().tsdf.numpy(), one.tsdf().tsdf.numpy())
+    only = obs.depth_views_only()
+    assert only.n_views == 1 and one.depth_views_only() is one
+    with pytest.raises(ValueError, match="no valid pixel"):
+        Observation(np.full_like(d, np.nan), K, T)

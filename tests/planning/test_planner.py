@@ -13,7 +13,7 @@ from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
 from bayesgrasp.perception.depth import Box, Plane, look_at, raycast_depth
 from bayesgrasp.perception.occupancy import ConvOccupancyNetwork
-from bayesgrasp.planning import GraspModel, GraspPosterior, Observation, grasp_pose_workspace, plan, plan_posterior
+from bayesgrasp.planning import Grasp, GraspModel, GraspPosterior, Observation, grasp_pose_workspace, plan, plan_posterior
 
 BOX = ((0.15, 0.15, 0.085), (0.03, 0.02, 0.035))  # centre, half extents (m)
 TARGET = torch.tensor([0.16, 0.15, 0.09], dtype=torch.float64)  # best fingertip centre
@@ -77,6 +77,9 @@ def test_map_finds_the_analytic_optimum_and_beats_every_initial_sample(dof):
     R = quat_xyzw_to_matrix(torch.as_tensor(best.quat_xyzw)).numpy()
     assert np.allclose(R, best.T_world_grasp[:3, :3], atol=1e-6)
     assert best.width == pytest.approx(0.08)
+    # One grasp type: the score is the density relative to the MAP's.
+    assert isinstance(best, Grasp) and best.score == 1.0
+    assert all(g.score == pytest.approx(np.exp(g.log_posterior - best.log_posterior)) for g in result.grasps)
     # Timings are reported per stage.
     assert {"success_rate", "init", "optimise", "total"} <= set(result.timing)
 

@@ -1,7 +1,8 @@
 """bayesgrasp.benchmark: the clutter-removal benchmark (planner interface, baselines, metrics).
 
-- :mod:`~bayesgrasp.benchmark.planner`: ``Grasp``, ``PlannerOutput``, ``Observation``
-  and the planner interface (any callable observation -> ranked grasps);
+- :mod:`~bayesgrasp.benchmark.planner`: ``PlannerOutput`` and the planner interface (any
+  callable observation -> ranked grasps; the one ``Observation`` and ``Grasp`` types of
+  :mod:`bayesgrasp.planning` re-exported; ``SimulatorState`` only for ``privileged`` planners);
 - :mod:`~bayesgrasp.benchmark.vgn`: VGN re-implemented, loading the public weights
   from ``../shared/baselines`` at run time;
 - :mod:`~bayesgrasp.benchmark.heuristic`: the surface-normal antipodal heuristic;

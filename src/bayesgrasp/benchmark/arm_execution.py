@@ -100,12 +100,11 @@ def attempt_with_arm(
     """
     from bayesgrasp.planning.motion import first_reachable
     from bayesgrasp.sim.arm_grasp import execute_grasp
-    from bayesgrasp.sim.gripper import pose_to_matrix
 
     if not len(out):
         raise ValueError("out holds no grasp: an attempt needs at least one")
     arm = motion_planner.arm
-    poses = [pose_to_matrix(g.position, g.quat_xyzw) for g in out.grasps]
+    poses = [g.T_world_grasp for g in out.grasps]
     index, motion, log = first_reachable(motion_planner, poses, seed=seed, max_replans=max_replans)
     path_time = sum(f.planning_time_s for _, f in log.tried if f is not None and f.reason == "no_path")
     if motion is None:

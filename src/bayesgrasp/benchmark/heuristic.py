@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
 from bayesgrasp.geometry.hand import PANDA_FINGER_DEPTH, PANDA_FINGER_HALF_WIDTH, PANDA_MAX_OPENING
+from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw_np
 from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, as_points, voxel_downsample
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
@@ -230,7 +231,10 @@ def antipodal_grasps(
             T = np.eye(4)
             T[:3, :3] = R
             T[:3, 3] = center - depth * R[:, 2]
-            g = Grasp.from_matrix(T, min(hand.max_opening, sep + 2 * collision_margin), score, planner)
+            # Executed (and logged) as the rotation of its quaternion, as it always was: the lift
+            # test is chaotic in the rotation's last bits (see map_planner._executed_quat_xyzw).
+            width = min(hand.max_opening, sep + 2 * collision_margin)
+            g = Grasp.from_pose(T[:3, 3], matrix_to_quat_xyzw_np(R), width, score, planner)
             if best is None or verticality > best[0]:
                 best = (verticality, g)
         if best is not None:
@@ -270,6 +274,6 @@ class AntipodalHeuristicPlanner:
         if not isinstance(observation, Observation):
             raise TypeError(f"observation must be an Observation, got {type(observation).__name__}")
         t0 = time.perf_counter()
-        points, normals = observation.point_cloud()
-        out = self.plan_points(points, normals, observation.table_height)
+        points, normals = observation.points_with_normals()
+        out = self.plan_points(points, normals, TABLE_HEIGHT)
         return PlannerOutput(out.grasps, out.scores, time.perf_counter() - t0)

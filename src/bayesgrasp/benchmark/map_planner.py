@@ -3,18 +3,18 @@
 :class:`MAPPlanner` wraps :func:`bayesgrasp.planning.plan` in the benchmark's
 planner protocol (``planner(observation) -> PlannerOutput``):
 
-- the benchmark :class:`~bayesgrasp.benchmark.planner.Observation` (``depths``,
-  ``K``, ``T_world_cameras``; world = workspace frame) becomes a planning
-  :class:`~bayesgrasp.planning.observation.Observation` (views without a single
-  valid pixel are dropped: they carry nothing);
+- the :class:`~bayesgrasp.planning.observation.Observation` is planned on without
+  its views that have no valid pixel (they carry nothing);
 - ``objective="posterior"`` (default) is the seed's MAP of p(h | S = 1, o = 1, P);
   ``objective="ratio"`` is its MLE baseline, argmax r(S = 1 | h, obs) over the
   prior's support;
-- the plan's ranked, distinct grasps become benchmark :class:`Grasp` objects
-  in the world frame with the gripper opening of the model as width.
+- the plan's ranked, distinct :class:`~bayesgrasp.planning.grasp.Grasp` objects (world
+  frame, the gripper opening of the model as width) are returned named after the planner,
+  each pose rounded once through its quaternion as the benchmark has always executed it
+  (:func:`_executed_quat_xyzw`).
 
 Scores: a benchmark score lies in [0, 1], a log posterior does not. Each
-grasp's score is ``exp(log_posterior - max log_posterior)``: the posterior
+grasp's score is the plan's, ``exp(log_posterior - max log_posterior)``: the posterior
 density relative to the MAP's (1 for the best grasp), which ranks exactly as the
 log posterior does (for ``"ratio"``: the ratio relative to the best one). The
 raw values and the stage timings of the last call are in :attr:`MAPPlanner.last_plan`;
@@ -35,10 +35,11 @@ import time
 from typing import Any
 
 import numpy as np
+import torch
 
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
+from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw
 from bayesgrasp.planning.observation import EmptyObservationError
-from bayesgrasp.planning.observation import Observation as PlanningObservation
 from bayesgrasp.planning.planner import GraspPlan, plan, plan_posterior
 from bayesgrasp.planning.posterior import GraspModel
 from bayesgrasp.rng import torch_generator
@@ -51,24 +52,14 @@ _PLAN_OPTIONS = (frozenset(inspect.signature(plan_posterior).parameters) | {"pri
     "posterior", "generator", "objective", "extra_timing"}
 
 
-def planning_observation(observation: Observation) -> PlanningObservation:
-    """The planning :class:`~bayesgrasp.planning.observation.Observation` of a benchmark observation.
+def planning_observation(observation: Observation) -> Observation:
+    """What the MAP planner plans on: ``observation`` without its all-missing views.
 
-    Args:
-        observation: depths ``(V, H, W)`` (NaN or 0 = missing), K ``(3, 3)``,
-            T_world_cameras ``(V, 4, 4)``; the benchmark's world is the workspace frame.
-
-    Raises:
-        EmptyObservationError: no view has a valid depth pixel.
+    :meth:`~bayesgrasp.planning.observation.Observation.depth_views_only` after a type check.
     """
     if not isinstance(observation, Observation):
-        raise TypeError(f"observation must be a benchmark Observation, got {type(observation).__name__}")
-    d = observation.depths
-    seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
-    if not seen.any():
-        raise EmptyObservationError("nothing to grasp: every depth view is empty", reason="no_depth")
-    return PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen],
-                               estimate_table=observation.estimate_table)
+        raise TypeError(f"observation must be an Observation, got {type(observation).__name__}")
+    return observation.depth_views_only()
 
 
 class MAPPlanner:
@@ -142,7 +133,7 @@ class MAPPlanner:
     def __call__(self, observation: Observation) -> PlannerOutput:
         """Ranked grasps (world frame) for ``observation``; see the module docstring for the scores."""
         if not isinstance(observation, Observation):
-            raise TypeError(f"observation must be a benchmark Observation, got {type(observation).__name__}")
+            raise TypeError(f"observation must be an Observation, got {type(observation).__name__}")
         t0 = time.perf_counter()
         self.last_plan = None
         try:
@@ -154,13 +145,28 @@ class MAPPlanner:
         kept = [g for g in result.grasps if math.isfinite(g.log_posterior)]
         if not kept:
             return PlannerOutput((), np.zeros(0), time.perf_counter() - t0)
-        best = max(g.log_posterior for g in kept)
         grasps = tuple(
-            Grasp(g.position, g.quat_xyzw, g.width, min(1.0, math.exp(g.log_posterior - best)), self.name,
-                  _probability(g.success_probability))
+            Grasp.from_pose(g.position, _executed_quat_xyzw(g.T_world_grasp), g.width, g.score, self.name,
+                            _probability(g.success_probability),
+                            success_probability_spread=g.success_probability_spread, h=g.h,
+                            log_posterior=g.log_posterior, log_ratio=g.log_ratio, log_prior=g.log_prior)
             for g in kept
         )
         return PlannerOutput(grasps, np.array([g.score for g in grasps]), time.perf_counter() - t0)
+
+
+def _executed_quat_xyzw(T_world_grasp: np.ndarray) -> np.ndarray:
+    """``(4,)`` the quaternion through which the benchmark executes a planned pose ``(4, 4)``.
+
+    The benchmark has always executed a MAP grasp as the rotation of this quaternion (the
+    torch :func:`~bayesgrasp.geometry.transforms.matrix_to_quat_xyzw`, then
+    :func:`~bayesgrasp.geometry.transforms.quat_xyzw_to_matrix_np` in
+    :meth:`~bayesgrasp.planning.grasp.Grasp.from_pose`), which differs from the plan's own
+    rotation in the last bits. Lift outcomes are chaotic in those bits (executing the plan's
+    matrix as is changes the map6 log of benchmark seed 0 from round 1, attempt 3 on), so this
+    rounding is kept until the benchmark's logs are re-baselined.
+    """
+    return matrix_to_quat_xyzw(torch.from_numpy(np.array(T_world_grasp[:3, :3], dtype=np.float64))).numpy()
 
 
 def _probability(p: float) -> float:

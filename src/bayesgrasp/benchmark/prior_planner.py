@@ -94,7 +94,7 @@ def grasps_from_h(h: torch.Tensor, scores: Sequence[float], planner: str = "") -
     h = h.detach().to(torch.float64)
     q = s1_to_top_down_quat_xyzw(h[:, 3:]) if h.shape[-1] == 5 else h[:, 3:]
     return [
-        Grasp(h[i, :3].numpy(), q[i].numpy(), MAX_OPENING, float(s), planner)
+        Grasp.from_pose(h[i, :3].numpy(), q[i].numpy(), MAX_OPENING, float(s), planner)
         for i, s in enumerate(scores)
     ]
 
@@ -193,7 +193,7 @@ class PriorSamplingPlanner:
     def __call__(self, observation: Observation) -> PlannerOutput:
         """Sampled grasps for ``observation`` (see the class docstring for the scores)."""
         if not isinstance(observation, Observation):
-            raise TypeError(f"observation must be a benchmark Observation, got {type(observation).__name__}")
+            raise TypeError(f"observation must be an Observation, got {type(observation).__name__}")
         t0 = time.perf_counter()
         h, occ = self.sample(observation)
         if self.score == "occupancy":
@@ -270,17 +270,8 @@ class OccupancyPriorPlanner(PriorSamplingPlanner):
         Raises:
             bayesgrasp.planning.observation.EmptyObservationError: nothing above the table.
         """
-        from bayesgrasp.planning.observation import EmptyObservationError
-        from bayesgrasp.planning.observation import Observation as PlanningObservation
-
-        d = observation.depths
-        seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
-        if not seen.any():
-            raise EmptyObservationError("nothing to grasp: every depth view is empty", reason="no_depth")
-        obs = PlanningObservation(d[seen], observation.K, observation.T_world_cameras[seen],
-                                  estimate_table=observation.estimate_table)
         rng_seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
-        return obs.point_cloud(self.n_points, rng=rng_seed, table_height=observation.table_height)
+        return observation.depth_views_only().point_cloud(self.n_points, rng=rng_seed)
 
     def point_prior(self, observation: Observation) -> OccupancyPointPrior:
         points = torch.from_numpy(self.network_input(observation)).unsqueeze(0)

@@ -55,7 +55,7 @@ from bayesgrasp.benchmark.metrics import (
     summarize,
     write_csv,
 )
-from bayesgrasp.benchmark.planner import Observation, Planner, planner_name, run_planner
+from bayesgrasp.benchmark.planner import Observation, Planner, SimulatorState, planner_name, run_planner
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 if TYPE_CHECKING:  # the simulator is imported lazily: the metrics and planners work without it
@@ -192,8 +192,8 @@ def run_round(
         arm_records: arm mode: the round's :class:`~bayesgrasp.benchmark.arm_execution.ArmAttemptRecord`
             rows are appended here.
 
-    The planner's observation carries ``truth = {"world", "gripper", "record"}``
-    for scripted oracle planners only.
+    Planners marked :func:`~bayesgrasp.benchmark.planner.privileged` (scripted oracles) are
+    also handed the :class:`~bayesgrasp.benchmark.planner.SimulatorState` (world, gripper, record).
     """
     from bayesgrasp.sim import World, generate_scene, get_object_set
     from bayesgrasp.sim.gripper import Gripper, PandaHand
@@ -232,8 +232,7 @@ def run_round(
             if obs.is_empty(config.min_points):
                 end = "empty_observation"
                 break
-            obs.truth = {"world": world, "gripper": gripper, "record": record}
-            out = run_planner(planner, obs)
+            out = run_planner(planner, obs, state=SimulatorState(world, gripper, record))
             if not len(out):
                 end = "no_grasp"
                 break

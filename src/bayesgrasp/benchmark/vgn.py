@@ -376,7 +376,7 @@ class VGNPlanner:
             k = int(self.rng.integers(len(scores)))
             pos, quats, widths, scores = pos[k:k + 1], quats[k:k + 1], widths[k:k + 1], scores[k:k + 1]
         grasps = tuple(
-            Grasp(p, q, float(w), float(s), self.name) for p, q, w, s in zip(pos, quats, widths, scores)
+            Grasp.from_pose(p, q, float(w), float(s), self.name) for p, q, w, s in zip(pos, quats, widths, scores)
         )
         elapsed = time.perf_counter() - t0
         return PlannerOutput(grasps, scores, elapsed)

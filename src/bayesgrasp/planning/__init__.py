@@ -4,13 +4,14 @@
 - :class:`GraspModel`: occupancy network + grasp ratio ensemble + prior settings.
 - :class:`GraspPosterior`: p(h | S = 1, o = 1, P) ~ r(S = 1 | h, o, P) p(h | o = 1, P)
   for one observation (encoded once).
+- :class:`Grasp`: a grasp pose ``T_world_grasp`` with its width, score and probabilities (the one grasp type).
 - :func:`plan`: MAP by the seed's Ch. 10 recipe, ranked alternatives, posterior samples.
 """
 
+from bayesgrasp.planning.grasp import Grasp
 from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.planner import (
     GraspPlan,
-    PlannedGrasp,
     grasp_pose_workspace,
     plan,
     plan_posterior,
@@ -23,11 +24,11 @@ from bayesgrasp.planning.posterior import (
 
 __all__ = [
     "EmptyObservationError",
+    "Grasp",
     "GraspModel",
     "GraspPlan",
     "GraspPosterior",
     "Observation",
-    "PlannedGrasp",
     "SuccessRateEstimate",
     "grasp_pose_workspace",
     "plan",

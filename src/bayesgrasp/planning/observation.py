@@ -30,6 +30,14 @@ raises :class:`EmptyObservationError` with ``reason="nothing_to_grasp"``.
 Build one from arrays (:meth:`Observation.from_depth`), from a live simulator
 world (:meth:`Observation.from_world`) or from a stored scene
 (:meth:`Observation.from_scene`, which rebuilds it in a private world).
+
+It is the one observation type: the clutter benchmark renders its views into it
+and every planner takes it, each using the representation it needs, computed once
+and cached: :meth:`point_cloud` (the grasp model's input), :meth:`tsdf` (VGN),
+:meth:`points_with_normals` (the antipodal heuristic); :meth:`is_empty` is the
+round's "anything to grasp?". Privileged simulator state is never part of it
+(the benchmark hands it to oracle planners explicitly,
+:class:`bayesgrasp.benchmark.planner.SimulatorState`).
 """
 
 from __future__ import annotations
@@ -52,10 +60,12 @@ from bayesgrasp.perception.pointcloud import (
     CROP_LOW,
     N_POINTS,
     TABLE_HEIGHT,
+    estimate_normals,
     resample_points,
     voxel_downsample,
 )
 from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
+from bayesgrasp.perception.tsdf import TSDFVolume
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 __all__ = ["EmptyObservationError", "Observation"]
@@ -97,6 +107,9 @@ class Observation:
             adds ``"table_scale"`` (the V depth-scale factors) and ``"table"``.
         estimate_table: default of :meth:`point_cloud`'s ``estimate_table`` (fit each
             view's table and correct its depth scale); False = the known table height.
+
+    At least one pixel of one view must be valid (:func:`~bayesgrasp.perception.depth.validate_depth`);
+    a single view may be all missing (it carries nothing and is skipped where it matters).
     """
 
     depth: np.ndarray
@@ -105,6 +118,7 @@ class Observation:
     T_world_workspace: np.ndarray = field(default_factory=lambda: np.eye(4))
     metadata: dict[str, Any] = field(default_factory=dict)
     estimate_table: bool = True
+    _cache: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         depth = _as_array(self.depth) if not isinstance(self.depth, np.ndarray) else self.depth
@@ -238,10 +252,10 @@ class Observation:
         estimate_table: bool | None = None,
         table_seed: int | None = None,
     ) -> tuple[list[np.ndarray], list[TableEstimate]]:
-        """Per view: ``(N_i, 3)`` float32 points above the table (cropped, workspace frame) and the view's table.
+        """Per view with depth: ``(N_i, 3)`` float32 points above the table (cropped, workspace frame) and its table.
 
-        Records ``metadata["table_scale"]`` (the V depth-scale factors) and
-        ``metadata["table"]`` (per-view summaries, fallbacks included).
+        Records ``metadata["table_scale"]`` (the depth-scale factors of the views with
+        depth) and ``metadata["table"]`` (per-view summaries, fallbacks included).
 
         Args:
             low, high: crop volume (workspace frame).
@@ -250,18 +264,31 @@ class Observation:
                 False uses the known table as is; None (default) = :attr:`estimate_table`.
             table_seed: RANSAC seed (None: a fixed seed, so the call is deterministic
                 and leaves the caller's random stream alone).
+
+        The result of each setting is computed once and cached (the arrays are shared: do
+        not modify them in place).
         """
         if estimate_table is None:
             estimate_table = bool(self.estimate_table)
-        parts, tables = [], []
-        for d, K, T in zip(self.depth, self.K, self.T_workspace_camera):
-            p, table = table_points(d, K, T, rng=table_seed, low=low, high=high, table_height=table_height,
-                                    estimate=estimate_table)
-            parts.append(p)
-            tables.append(table)
+        key = ("table_views", tuple(map(float, low)), tuple(map(float, high)), float(table_height),
+               bool(estimate_table), table_seed)
+        if table_seed is not None and not isinstance(table_seed, int):
+            key = None  # a Generator: its stream moves on, nothing to cache
+        if key is not None and key in self._cache:
+            parts, tables = self._cache[key]
+        else:
+            parts, tables = [], []
+            seen = self.views_with_depth()  # an all-missing view carries nothing
+            for d, K, T in zip(self.depth[seen], self.K[seen], self.T_workspace_camera[seen]):
+                p, table = table_points(d, K, T, rng=table_seed, low=low, high=high, table_height=table_height,
+                                        estimate=estimate_table)
+                parts.append(p)
+                tables.append(table)
+            if key is not None:
+                self._cache[key] = (parts, tables)
         self.metadata["table_scale"] = [t.scale for t in tables]
         self.metadata["table"] = [t.summary() for t in tables]
-        return parts, tables
+        return list(parts), list(tables)
 
     def detect_objects(self, **options: Any) -> ObjectDetection:
         """Is there anything to grasp? :func:`~bayesgrasp.perception.table.detect_in_views` on :meth:`table_views`.
@@ -274,6 +301,58 @@ class Observation:
         view_keys = {"low", "high", "table_height", "estimate_table", "table_seed"}
         parts, tables = self.table_views(**{k: v for k, v in options.items() if k in view_keys})
         return detect_in_views(parts, tables, **{k: v for k, v in options.items() if k not in view_keys})
+
+    def is_empty(self, min_points: int | None = None) -> bool:
+        """True when nothing is to grasp: no cluster above the table is an object (:meth:`detect_objects`).
+
+        The same decision as :meth:`point_cloud`'s (``EmptyObservationError``), so a
+        benchmark round never ends ``empty_observation`` while an object is in view.
+
+        Args:
+            min_points: points an object needs above 1 cm (default the detector's, 10).
+        """
+        return not self.detect_objects(**({} if min_points is None else {"min_points": int(min_points)})).found
+
+    def views_with_depth(self) -> np.ndarray:
+        """``(V,)`` bool: the views with at least one valid depth pixel."""
+        return np.isfinite(self.depth).reshape(self.n_views, -1).any(axis=1)
+
+    def depth_views_only(self) -> Observation:
+        """This observation without its all-missing views (``self`` when every view has depth)."""
+        seen = self.views_with_depth()
+        if seen.all():
+            return self
+        return Observation(self.depth[seen], self.K[seen], self.T_world_camera[seen], self.T_world_workspace,
+                           dict(self.metadata), self.estimate_table)
+
+    def tsdf(self) -> TSDFVolume:
+        """The 40^3 TSDF of the 0.3 m workspace cube fused from every view with depth (cached; VGN's input)."""
+        if "tsdf" not in self._cache:
+            vol = TSDFVolume()
+            seen = self.views_with_depth()
+            vol.integrate(self.depth[seen], self.K[seen], self.T_workspace_camera[seen])
+            self._cache["tsdf"] = vol
+        return self._cache["tsdf"]
+
+    def points_with_normals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(N, 3)`` and unit normals ``(N, 3)`` float64, workspace frame, cropped, table removed (cached).
+
+        The points of :meth:`table_views` (default crop, each view's table fitted unless
+        :attr:`estimate_table` is False); normals are estimated per view and oriented
+        towards that view's camera, so they point out of the objects; views with fewer
+        than 3 points are skipped. The antipodal heuristic's input.
+        """
+        if "points_with_normals" not in self._cache:
+            pts, nrm = [], []
+            for p, table in zip(*self.table_views()):
+                if p.shape[0] < 3:
+                    continue
+                p = np.asarray(p, dtype=np.float64)
+                pts.append(p)
+                nrm.append(estimate_normals(p, camera_position=table.camera))
+            self._cache["points_with_normals"] = (np.concatenate(pts), np.concatenate(nrm)) if pts \
+                else (np.zeros((0, 3)), np.zeros((0, 3)))
+        return self._cache["points_with_normals"]
 
     def point_cloud(
         self,

@@ -12,10 +12,10 @@
    has seen, its initial point included, so the plan's best value is never
    below the best of all the prior samples;
 4. rank the starts' results, drop near-duplicates (``min_separation``) and
-   report each as a :class:`PlannedGrasp`: pose in the world frame
-   (``T_world_grasp``, position + quat_xyzw; the grasp/TCP frame of the
-   gripper spec), width (the gripper's opening: the planner does not predict
-   a narrower pre-grasp width), log posterior, log ratio, log prior and
+   report each as a :class:`~bayesgrasp.planning.grasp.Grasp`: pose in the world frame
+   (``T_world_grasp``; the grasp/TCP frame of the gripper spec), score (the density
+   relative to the best grasp's, ``exp(log_posterior - max)``), width (the gripper's
+   opening: the planner does not predict a narrower pre-grasp width), log posterior, log ratio, log prior and
    p(S = 1 | h, obs) = r(S = 1 | h, obs) p(S = 1 | obs) with p(S = 1 | obs)
    estimated from prior samples
    (:meth:`~bayesgrasp.planning.posterior.GraspPosterior.estimate_success_rate`);
@@ -55,6 +55,7 @@ from bayesgrasp.inference.map import MAPResult, find_map
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, validate_cloud
 from bayesgrasp.perception.table import detect_objects
+from bayesgrasp.planning.grasp import Grasp
 from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.posterior import (
     GraspModel,
@@ -64,8 +65,8 @@ from bayesgrasp.planning.posterior import (
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
+    "Grasp",
     "GraspPlan",
-    "PlannedGrasp",
     "check_point_cloud",
     "grasp_pose_workspace",
     "plan",
@@ -116,37 +117,6 @@ def check_point_cloud(points: np.ndarray | torch.Tensor, name: str = "observatio
     return arr
 
 
-@dataclass(frozen=True)
-class PlannedGrasp:
-    """One planned grasp.
-
-    Attributes:
-        h: (D,) the grasp on R^3 x S^1 (D = 5) or R^3 x S^3 (D = 7), workspace frame.
-        T_world_grasp: (4, 4) grasp (TCP) frame in the world.
-        position: (3,) its translation, world frame, metres.
-        quat_xyzw: (4,) its rotation, world frame.
-        width: gripper opening to use, metres.
-        log_posterior: unnormalised log p(h | S = 1, obs).
-        log_ratio: log r(S = 1 | h, obs).
-        log_prior: log p(h | o = 1, P) (unnormalised when the prior is).
-        success_probability: estimated p(S = 1 | h, obs).
-        success_probability_spread: standard deviation of that probability over the ensemble's
-            members (each formed and calibrated the same way): the model's uncertainty about
-            it; NaN for a single ratio.
-    """
-
-    h: torch.Tensor
-    T_world_grasp: np.ndarray
-    position: np.ndarray
-    quat_xyzw: np.ndarray
-    width: float
-    log_posterior: float
-    log_ratio: float
-    log_prior: float
-    success_probability: float
-    success_probability_spread: float = float("nan")
-
-
 @dataclass
 class GraspPlan:
     """Result of :func:`plan`.
@@ -167,7 +137,7 @@ class GraspPlan:
         reachability: with ``arm=``: the :class:`~bayesgrasp.planning.motion.ReachabilityLog`; else None.
     """
 
-    grasps: list[PlannedGrasp]
+    grasps: list[Grasp]
     map_result: MAPResult
     prior_values: torch.Tensor
     success_rate: SuccessRateEstimate
@@ -180,7 +150,7 @@ class GraspPlan:
     reachability: Any = field(default=None, repr=False)
 
     @property
-    def best(self) -> PlannedGrasp:
+    def best(self) -> Grasp:
         return self.grasps[0]
 
 
@@ -201,13 +171,6 @@ def grasp_pose_workspace(h: torch.Tensor) -> torch.Tensor:
     T[..., :3, 3] = h[..., :3]
     T[..., 3, 3] = 1.0
     return T
-
-
-def _quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    from bayesgrasp.geometry.rotations import matrix_to_quat_xyzw
-
-    q = matrix_to_quat_xyzw(torch.as_tensor(R, dtype=torch.float64)).numpy()
-    return q if q[3] >= 0 else -q  # w >= 0: one canonical sign for reports
 
 
 def _distinct(points: torch.Tensor, dof: int, min_position: float, min_angle: float) -> list[int]:
@@ -342,20 +305,20 @@ def plan_posterior(
         if math.isfinite(success.success_rate) else None
     spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
     T_ws = grasp_pose_workspace(pts).numpy()
+    values = [float(result.values[idx]) for idx in keep]
+    best = max((v for v in values if math.isfinite(v)), default=math.nan)
     grasps = []
-    for i, idx in enumerate(keep):
-        T_world_grasp = posterior.T_world_workspace @ T_ws[i]
-        grasps.append(PlannedGrasp(
-            h=pts[i].clone(),
-            T_world_grasp=T_world_grasp,
-            position=T_world_grasp[:3, 3].copy(),
-            quat_xyzw=_quat_xyzw_from_matrix(T_world_grasp[:3, :3]),
+    for i, log_posterior in enumerate(values):
+        grasps.append(Grasp(
+            T_world_grasp=posterior.T_world_workspace @ T_ws[i],
             width=posterior.max_opening,
-            log_posterior=float(result.values[idx]),
-            log_ratio=float(log_r[i]),
-            log_prior=float(log_p[i]),
+            score=min(1.0, math.exp(log_posterior - best)) if math.isfinite(log_posterior) else 0.0,
             success_probability=float(p_succ[i]),
             success_probability_spread=float(spread[i]),
+            h=pts[i].clone(),
+            log_posterior=log_posterior,
+            log_ratio=float(log_r[i]),
+            log_prior=float(log_p[i]),
         ))
 
     samples = hmc_result = None
