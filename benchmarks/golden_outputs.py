@@ -105,6 +105,11 @@ def _cmp_values(a: Any, b: Any, atol: float, where: str, errs: list[str]) -> Non
                 errs.append(f"{where}.{k}: only in {'after' if k not in a else 'before'}")
                 continue
             _cmp_values(a[k], b[k], atol, f"{where}.{k}", errs)
+    elif isinstance(a, list) and isinstance(b, list) and any(isinstance(x, dict) for x in a + b):
+        if len(a) != len(b):
+            errs.append(f"{where}: {len(a)} vs {len(b)} rows")
+        for i, (ra, rb) in enumerate(zip(a, b)):  # rows (CSV lines, plans): field by field, to atol
+            _cmp_values(ra, rb, atol, f"{where}[{i}]", errs)
     elif isinstance(a, (list, tuple, np.ndarray)) or isinstance(b, (list, tuple, np.ndarray)):
         a_arr, b_arr = np.asarray(a), np.asarray(b)
         if a_arr.shape != b_arr.shape:
@@ -144,7 +149,12 @@ def compare(a: Path, b: Path, atol: float) -> int:
     n = 0
     for sub in sorted(p.name for p in a.iterdir()):
         if sub.startswith("bench_"):
-            _cmp_values(_csv_rows(a / sub / "grasps.csv"), _csv_rows(b / sub / "grasps.csv"), atol, sub, errs)
+            for log in ("rounds.csv", "grasps.csv"):  # a run without a single attempt writes no grasps.csv
+                fa, fb = a / sub / log, b / sub / log
+                if fa.exists() != fb.exists():
+                    errs.append(f"{sub}/{log}: only in {'before' if fa.exists() else 'after'}")
+                elif fa.exists():
+                    _cmp_values(_csv_rows(fa), _csv_rows(fb), atol, f"{sub}/{log}", errs)
         elif sub.startswith("gen"):
             _cmp_values(_h5_tree(a / sub), _h5_tree(b / sub), atol, sub, errs)
         elif sub == "plan.json":
