@@ -13,9 +13,9 @@ import pytest
 import torch
 from scipy import integrate
 
-from bayesgrasp.distributions.uniform import UniformSphere
-from bayesgrasp.geometry.manifolds import Euclidean, Product, R3S1, R3S3, Sphere
-from bayesgrasp.inference.imh import IMHResult, ModeMixtureProposal, independence_mh
+from bayesgrasp.geometry.manifolds import R3S1, R3S3
+from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
+from bayesgrasp.inference.imh import IMHResult, independence_mh
 from bayesgrasp.inference.posterior import Posterior
 
 F64 = torch.float64
@@ -40,36 +40,6 @@ def _check_mean(samples: torch.Tensor, exact: float, max_se: float, n_se: float 
     assert abs(est - exact) < n_se * se + 1e-4, f"estimate {est:.5f} vs exact {exact:.5f} (se {se:.2g})"
 
 
-def test_proposal_density_integrates_to_one_on_r1_s1() -> None:
-    m = Product([Euclidean(1), Sphere(1)])
-    modes = torch.tensor([[0.1, 1.0, 0.0], [-0.2, 0.0, -1.0]], dtype=F64)
-    q = ModeMixtureProposal(m, modes, position_scale=0.05, rotation_concentration=8.0, broad_scale=0.3)
-    x = torch.linspace(-3.0, 3.0, 1201, dtype=F64)
-    a = torch.linspace(0.0, 2 * math.pi, 721, dtype=F64)[:-1]
-    X, A = torch.meshgrid(x, a, indexing="ij")
-    h = torch.stack([X, torch.cos(A), torch.sin(A)], dim=-1).reshape(-1, 3)
-    dens = q.log_prob(h).exp().reshape(X.shape)
-    total = float(dens.sum() * (x[1] - x[0]) * (a[1] - a[0]))
-    assert total == pytest.approx(1.0, abs=2e-3)
-
-
-def test_symmetric_proposal_on_s3_is_normalised_and_antipodal() -> None:
-    m = Product([Euclidean(1), Sphere(3)])
-    modes = torch.cat([torch.zeros(1, 1, dtype=F64), _unit([0.2, -0.3, 0.5, 0.7])[None]], dim=1)
-    q = ModeMixtureProposal(m, modes, position_scale=0.2, rotation_concentration=10.0, broad_scale=0.3)
-    g = torch.Generator().manual_seed(3)
-    n = 400_000
-    # E_{U([-1.5, 1.5] x S^3)}[q] * vol = 1
-    x = 3.0 * torch.rand(n, 1, generator=g, dtype=F64) - 1.5
-    u = UniformSphere(3, dtype=F64).sample((n,), generator=g)
-    h = torch.cat([x, u], dim=1)
-    w = q.log_prob(h).exp() * 3.0 * 2 * math.pi**2
-    est, se = float(w.mean()), float(w.std() / math.sqrt(n))
-    assert abs(est - 1.0) < 4 * se + 1e-3 and se < 0.02
-    flipped = torch.cat([h[:, :1], -h[:, 1:]], dim=1)
-    torch.testing.assert_close(q.log_prob(flipped[:1000]), q.log_prob(h[:1000]))
-
-
 def test_gaussian_times_antipodal_sphere_target_is_sampled_exactly() -> None:
     # pi(x, q) ~ N(x; m, s^2 I) exp(k (mu . q)^2) on R^3 x S^3, modes given off the truth.
     m = torch.tensor([0.05, -0.02, 0.3], dtype=F64)
@@ -82,7 +52,8 @@ def test_gaussian_times_antipodal_sphere_target_is_sampled_exactly() -> None:
     post = Posterior(_Flat(), log_ratio, R3S3())
     off = _unit([0.15, 0.65, -0.25, 0.6])
     modes = torch.stack([torch.cat([m + 0.01, off]), torch.cat([m - 0.005, -off])])
-    res = independence_mh(post, modes, 150, generator=4, n_chains=16, thin=2, burn_in=20, n_pilot=1024)
+    res = independence_mh(post, ModeMixtureProposal(post.manifold, modes), 150, generator=4, n_chains=16, thin=2,
+                          burn_in=20, n_pilot=1024, n_adapt=1)
     assert isinstance(res, IMHResult)
     assert res.samples.shape == (150, 16, 7)
     for i in range(3):
@@ -106,8 +77,8 @@ def test_product_target_on_r3s1_without_adaptation() -> None:
     kappa = 4.0
     post = Posterior(_Flat(), lambda t: -0.5 * (t[..., :3] ** 2).sum(-1) / 0.02**2 + kappa * t[..., 3], R3S1())
     modes = torch.tensor([[0.01, 0.0, -0.01, math.cos(0.3), math.sin(0.3)]], dtype=F64)
-    res = independence_mh(post, modes, 200, generator=5, n_chains=16, thin=3, burn_in=20, n_pilot=0,
-                          position_scale=0.03, rotation_concentration=2.0)
+    q = ModeMixtureProposal(post.manifold, modes, position_scale=0.03, rotation_concentration=2.0)
+    res = independence_mh(post, q, 200, generator=5, n_chains=16, thin=3, burn_in=20, n_pilot=0)
     _check_mean(res.samples[..., 3], float(special.i1(kappa) / special.i0(kappa)), max_se=0.01)
     _check_mean(res.samples[..., 0], 0.0, max_se=0.003)
 
@@ -118,9 +89,13 @@ def test_adaptation_raises_acceptance() -> None:
                      + 50.0 * (t[..., 3:] @ _unit([0, 0, 0, 1.0])) ** 2, R3S3())
     modes = torch.tensor([[0.002, 0.0, 0.0, 0.0, 0.0, 0.1, 0.995]], dtype=F64)
     modes[:, 3:] /= modes[:, 3:].norm()
-    kw = dict(n_chains=4, thin=1, burn_in=5, position_scale=0.03, rotation_concentration=5.0)
-    plain = independence_mh(post, modes, 100, generator=6, n_pilot=0, **kw)
-    adapted = independence_mh(post, modes, 100, generator=6, n_pilot=512, n_adapt=4, **kw)
+    kw = dict(n_chains=4, thin=1, burn_in=5)
+
+    def q() -> ModeMixtureProposal:
+        return ModeMixtureProposal(post.manifold, modes, position_scale=0.03, rotation_concentration=5.0)
+
+    plain = independence_mh(post, q(), 100, generator=6, n_pilot=0, **kw)
+    adapted = independence_mh(post, q(), 100, generator=6, n_pilot=512, n_adapt=4, **kw)
     assert adapted.overall_acceptance > 2 * plain.overall_acceptance
     assert adapted.overall_acceptance > 0.3
 
@@ -128,9 +103,10 @@ def test_adaptation_raises_acceptance() -> None:
 def test_seeded_runs_repeat_and_differ() -> None:
     post = Posterior(_Flat(), lambda t: -0.5 * (t[..., :3] ** 2).sum(-1) / 0.01**2, R3S1())
     modes = torch.tensor([[0.0, 0.0, 0.0, 1.0, 0.0]], dtype=F64)
-    a = independence_mh(post, modes, 20, generator=0)
-    b = independence_mh(post, modes, 20, generator=0)
-    c = independence_mh(post, modes, 20, generator=1)
+    def run(seed: int) -> IMHResult:
+        return independence_mh(post, ModeMixtureProposal(post.manifold, modes), 20, generator=seed)
+
+    a, b, c = run(0), run(0), run(1)
     torch.testing.assert_close(a.samples, b.samples)
     assert not torch.equal(a.samples, c.samples)
 
@@ -143,7 +119,7 @@ def test_support_outside_the_target_is_never_returned() -> None:
 
     post = Posterior(Box(), lambda t: torch.zeros(t.shape[:-1], dtype=t.dtype), R3S1())
     modes = torch.tensor([[0.0, 0.0, 0.0, 1.0, 0.0]], dtype=F64)
-    res = independence_mh(post, modes, 50, generator=2, position_scale=0.02)
+    res = independence_mh(post, ModeMixtureProposal(post.manifold, modes, position_scale=0.02), 50, generator=2)
     assert bool((res.samples[..., :3].abs() <= 0.01).all())
     assert bool(torch.isfinite(res.log_prob).all())
 
@@ -152,13 +128,18 @@ def test_bad_input_is_refused() -> None:
     post = Posterior(_Flat(), lambda t: torch.zeros(t.shape[:-1], dtype=t.dtype), R3S1())
     good = torch.tensor([[0.0, 0.0, 0.0, 1.0, 0.0]], dtype=F64)
     with pytest.raises(ValueError, match="manifold|unit|norm"):
-        independence_mh(post, torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0]], dtype=F64), 10, generator=0)
-    with pytest.raises(ValueError, match="n_per_chain"):
-        independence_mh(post, good, 0, generator=0)
+        ModeMixtureProposal(post.manifold, torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0]], dtype=F64))
     with pytest.raises(ValueError, match="defensive"):
-        independence_mh(post, good, 10, generator=0, defensive=1.0)
+        ModeMixtureProposal(post.manifold, good, defensive=1.0)
+    with pytest.raises(ValueError, match="log_weights"):
+        ModeMixtureProposal(post.manifold, good, log_weights=torch.tensor([float("nan")], dtype=F64))
+    q = ModeMixtureProposal(post.manifold, good)
+    with pytest.raises(ValueError, match="n_per_chain"):
+        independence_mh(post, q, 0, generator=0)
     with pytest.raises(TypeError, match="Posterior"):
-        independence_mh(object(), good, 10, generator=0)  # type: ignore[arg-type]
+        independence_mh(object(), q, 10, generator=0)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="proposal needs"):
+        independence_mh(post, object(), 10, generator=0)  # type: ignore[arg-type]
     never = Posterior(_Flat(), lambda t: torch.full(t.shape[:-1], -math.inf, dtype=t.dtype), R3S1())
     with pytest.raises(ValueError, match="finite posterior density"):
-        independence_mh(never, good, 10, generator=0, n_pilot=0)
+        independence_mh(never, q, 10, generator=0, n_pilot=0)

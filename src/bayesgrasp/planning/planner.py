@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
 from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
 from bayesgrasp.geometry.rotations import (
     quat_xyzw_angle,
@@ -174,6 +175,10 @@ class GraspPlan:
         return self.grasps[0]
 
 
+#: ``imh_options`` keys that configure the proposal rather than the sampler.
+_PROPOSAL_OPTIONS = ("position_scale", "rotation_concentration", "broad_scale", "defensive", "symmetric")
+
+
 def grasp_pose_workspace(h: torch.Tensor) -> torch.Tensor:
     """T_workspace_grasp: h (*, 5) or (*, 7) -> (*, 4, 4) (float64).
 
@@ -277,8 +282,10 @@ def plan_posterior(
             section 12); ``"hmc"``: geodesic HMC, chains started at the k optimised points,
             ``ceil(n / k)`` kept per chain (the seed's sampler).
         imh_options: :func:`~bayesgrasp.inference.imh.independence_mh` options
-            (``n_chains`` 8, ``thin`` 4, ``burn_in`` 10, ``n_pilot`` 512, ``n_adapt`` 2,
-            proposal scales).
+            (``n_chains`` 8, ``thin`` 4, ``burn_in`` 10, ``n_pilot`` 512, ``n_adapt`` 2) and
+            :class:`~bayesgrasp.distributions.mode_mixture.ModeMixtureProposal` ones
+            (``position_scale`` 0.01 m, ``rotation_concentration`` 200, ``broad_scale``,
+            ``defensive``, ``symmetric``).
         hmc_step_size, hmc_leapfrog, hmc_burn_in: HMC settings (per
             factor: position m, rotation rad).
     """
@@ -359,9 +366,11 @@ def plan_posterior(
         finite = torch.isfinite(result.values)
         chains = result.points[finite]
         if posterior_sampler == "imh":
-            opts = {"n_chains": 8, "thin": 4, "burn_in": 10, "n_pilot": 512, "n_adapt": 2, **(imh_options or {})}
-            per_chain = math.ceil(n_posterior_samples / int(opts["n_chains"]))
-            imh_result = independence_mh(post, chains, per_chain, generator=g, **opts)
+            opts = dict(imh_options or {})
+            q_opts = {key: opts.pop(key) for key in _PROPOSAL_OPTIONS if key in opts}
+            proposal = ModeMixtureProposal(post.manifold, chains, **q_opts)
+            per_chain = math.ceil(n_posterior_samples / int(opts.get("n_chains", 8)))
+            imh_result = independence_mh(post, proposal, per_chain, generator=g, **opts)
             samples = imh_result.samples.reshape(-1, chains.shape[-1])[:n_posterior_samples]
         else:
             per_chain = math.ceil(n_posterior_samples / chains.shape[0])
