@@ -74,7 +74,7 @@ class MAPPlanner:
         **plan_options: passed to :func:`~bayesgrasp.planning.planner.plan`
             (``prior_sampler``, ``n_prior``, ``k``, ``steps``, ``method``, ``n_alternatives``,
             ``n_success_samples``, ``n_posterior_samples``, ...); default ``plan``'s
-            1000 / 10 / 50 (the seed's recipe: ``n_prior=1800, k=20, steps=100``).
+            1000 / 10 / 25 (the seed's recipe: ``n_prior=1800, k=20, steps=100``).
 
     Calling it on an observation with nothing to grasp (no object above the table,
     or an occupancy (almost) zero everywhere so that the prior cannot be sampled:

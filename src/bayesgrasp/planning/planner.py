@@ -238,7 +238,7 @@ def plan_posterior(
     objective: str = "posterior",
     n_prior: int = 1000,
     k: int = 10,
-    steps: int = 50,
+    steps: int = 25,
     method: str = "adam",
     step_sizes: float | Sequence[float] | None = None,
     normalize: bool = False,
@@ -262,9 +262,11 @@ def plan_posterior(
             ``"ratio"`` (the seed's MLE baseline: argmax r(S = 1 | h, obs) over
             the prior's support, prior draws only as starting points).
         n_prior, k, steps: prior draws, optimised starts, optimiser steps.  The
-            defaults 1000 / 10 / 50 plan in about half the time of the seed's
-            Ch. 10 recipe 1800 / 20 / 100 with the same first-grasp success on
-            held-out scenes (docs/BENCHMARKS.md, section 6); pass those for the seed's.
+            defaults 1000 / 10 / 25 plan in about a quarter of the time of the seed's
+            Ch. 10 recipe 1800 / 20 / 100; 1000 / 10 / 50 (the default before issue 16) had the
+            same first-grasp success on held-out scenes (docs/BENCHMARKS.md, section 6), and
+            25 steps the same benchmark success on the same rounds (section 12); pass the
+            seed's for the seed's.
         method, step_sizes, normalize: see :func:`~bayesgrasp.inference.map.find_map`;
             the default is Riemannian Adam with learning rates 0.008 m and
             0.005 rad (the seed's step sizes), whose steps do not scale with
