@@ -64,23 +64,45 @@ def make_observations(n: int, bench_seed: int) -> list[Any]:
     return out
 
 
+def observation_arrays(obs: Any) -> dict[str, Any]:
+    """The code-independent content of an observation (depths, K, poses, table flag) as arrays,
+    so each tree builds its own :class:`~bayesgrasp.planning.observation.Observation`."""
+    depth = getattr(obs, "depths", None)
+    if depth is None:
+        depth = obs.depth
+    T = getattr(obs, "T_world_cameras", None)
+    if T is None:
+        T = obs.T_world_camera  # the benchmark's world is the workspace frame
+    return {"depth": np.asarray(depth), "K": np.asarray(obs.K), "T": np.asarray(T),
+            "estimate_table": bool(getattr(obs, "estimate_table", True))}
+
+
+def planning_observation_from(arrays: dict[str, Any]) -> Any:
+    """This tree's planning observation from :func:`observation_arrays` (views without depth dropped)."""
+    from bayesgrasp.planning.observation import Observation
+
+    d, K, T = arrays["depth"], arrays["K"], arrays["T"]
+    seen = (np.isfinite(d) & (d > 0)).reshape(d.shape[0], -1).any(axis=1)
+    K = K if K.ndim == 2 else K[seen]
+    return Observation(d[seen], K, T[seen], estimate_table=arrays["estimate_table"])
+
+
 def worker(obs_path: str, dof: int) -> None:
     """Read scene indices on stdin, plan each, answer one JSON line per scene on stdout."""
     import torch
 
     torch.set_num_threads(1)
-    from bayesgrasp.benchmark.map_planner import planning_observation
     from bayesgrasp.models import load_default_grasp_model
     from bayesgrasp.planning import plan
 
-    observations = pickle.loads(Path(obs_path).read_bytes())
+    observations = [planning_observation_from(a) for a in pickle.loads(Path(obs_path).read_bytes())]
     model = load_default_grasp_model(dof)
-    plan(planning_observation(observations[0]), model, generator=0)  # warm-up
+    plan(observations[0], model, generator=0)  # warm-up
     print(json.dumps({"ready": True}), flush=True)
     for line in sys.stdin:
         i = int(line)
         t = time.perf_counter()
-        result = plan(planning_observation(observations[i]), model, generator=i)
+        result = plan(observations[i], model, generator=i)
         wall = time.perf_counter() - t
         print(json.dumps({
             "wall": wall, "timing": result.timing,
@@ -133,7 +155,7 @@ def main() -> None:
 
     observations = make_observations(args.scenes, args.bench_seed)
     with tempfile.NamedTemporaryFile(suffix=".pkl", delete=False) as fh:
-        fh.write(pickle.dumps(observations))
+        fh.write(pickle.dumps([observation_arrays(o) for o in observations]))
     load = os.getloadavg()
     print(f"# {cpu_name()}, {os.cpu_count()} cores, load average at start {load[0]:.2f}; one torch thread per worker")
     print(f"# old: {args.base_src}  new: {SRC}  scenes: {args.scenes} (scene_seed({args.bench_seed}, i))")

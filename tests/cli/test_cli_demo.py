@@ -72,7 +72,9 @@ def test_run_demo_writes_result_and_figures(demo4, models):
     assert 1 <= result["n_objects"] <= 5 and result["n_posterior_samples"] == 20
     # Planning time: every stage is timed and the stages add up to at most the total.
     timing = result["timing"]
-    assert {"posterior", "success_rate", "init", "optimise", "hmc", "total"} <= set(timing)
+    assert {"posterior", "success_rate", "init", "optimise", "imh", "total"} <= set(timing)
+    assert result["posterior_sampler"] == "imh" and 0 <= result["sampler_acceptance"] <= 1
+    assert result["effective_sample_size"] is None or result["effective_sample_size"] > 0
     assert all(v >= 0 for v in timing.values())
     assert sum(v for k, v in timing.items() if k != "total") <= timing["total"] + 1e-6
     assert result["p_success"] is None or 0.0 <= result["p_success"] <= 1.0
@@ -145,7 +147,8 @@ def test_cli_demo_without_samples_skips_the_posterior_figure(models, tmp_path, c
     assert rc == 0
     assert "no posterior.png" in capsys.readouterr().out
     assert (out / "scene.png").is_file() and not (out / "posterior.png").exists()
-    assert "hmc" not in json.loads((out / "result.json").read_text())["timing"]
+    timing = json.loads((out / "result.json").read_text())["timing"]
+    assert "hmc" not in timing and "imh" not in timing
 
 
 def test_cli_demo_rejects_bad_input(models, tmp_path, capsys):
