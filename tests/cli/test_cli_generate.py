@@ -128,3 +128,18 @@ def test_set_and_posterior_of_reach_the_dataset_config(tmp_path, capsys) -> None
     code = main(["generate", "--config", "grasp4_vgn_packed", "--out", str(tmp_path / "d"), "--scenes", "1",
                  "--grasps-per-scene", "1", "--set", "lift.fst=true"])
     assert code == 2 and "lift has unknown keys" in capsys.readouterr().err
+
+
+def test_prior_sampler_reaches_every_prior_drawing_component():
+    from bayesgrasp.cli.generate import with_prior_sampler
+    from bayesgrasp.planning.proposals import build_proposal
+
+    spec = {"type": "mixture", "weights": [0.5, 0.5], "components": [
+        {"type": "occupancy_prior", "dof": 6}, {"type": "uniform", "dof": 6}]}
+    out = with_prior_sampler(spec, "envelope")
+    assert out["components"][0]["prior_sampler"] == "envelope"
+    assert "prior_sampler" not in out["components"][1]
+    assert "prior_sampler" not in spec["components"][0]  # the input is left alone
+    assert build_proposal(out["components"][0]).prior_sampler == "envelope"
+    with pytest.raises(ValueError, match="prior_sampler"):
+        build_proposal({"type": "occupancy_prior", "dof": 6, "prior_sampler": "hmc"})

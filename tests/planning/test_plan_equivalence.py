@@ -4,7 +4,9 @@ The "before" values were recorded with the code of commit 7e81daa (the ensemble
 evaluated member by member), run from a git worktree of that commit with
 PYTHONPATH pointing at it; the batched ensemble must reproduce them up to float
 round-off: the same best grasp (pose within 1e-4) and the same rank order of the
-ten optimised starts.
+ten optimised starts.  They were planned with plan()'s settings of that time, the
+rejection prior sampler and 50 optimiser steps, which the test passes explicitly (the
+defaults are the envelope sampler and 25 steps since; docs/BENCHMARKS.md section 12).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ def test_plan_matches_the_member_by_member_code(dof: int) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as recorded
     try:
-        result = plan(cloud(), load_default_grasp_model(dof), generator=0)
+        result = plan(cloud(), load_default_grasp_model(dof), generator=0, prior_sampler="rejection", steps=50)
     finally:
         torch.set_num_threads(threads)
     h, start_index, values = BEFORE[dof]

@@ -50,8 +50,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="SIR pool of the --posterior-of proposal (default 4096)")
     p.add_argument("--n-normalizer", type=int, default=8192,
                    help="prior draws estimating the --posterior-of proposal's normaliser (default 8192)")
+    p.add_argument("--prior-sampler", choices=("rejection", "envelope"), default=None,
+                   help="sampler of the occupancy prior's draws in the proposal (its occupancy_prior and "
+                   "posterior components): rejection from the uniform box (the configs' default, what "
+                   "earlier datasets used) or the same law from a grid envelope, several times faster")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def with_prior_sampler(spec: dict, sampler: str) -> dict:
+    """A copy of the proposal ``spec`` whose occupancy_prior / posterior parts use ``sampler``."""
+    spec = dict(spec)
+    if spec.get("type") in ("occupancy_prior", "posterior"):
+        spec["prior_sampler"] = sampler
+    if isinstance(spec.get("components"), list):
+        spec["components"] = [with_prior_sampler(c, sampler) for c in spec["components"]]
+    return spec
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -99,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, parse_overrides(args.overrides) or None, builders=PROPOSAL_BUILDERS)
     if args.posterior_of is not None:
         cfg = posterior_config(cfg, args.posterior_of, args.prior_weight, args.n_candidates, args.n_normalizer)
+    if args.prior_sampler is not None:
+        cfg = {**cfg, "proposal": with_prior_sampler(cfg["proposal"], args.prior_sampler)}
+    if args.posterior_of is not None or args.prior_sampler is not None:
         validate_config(cfg, builders=PROPOSAL_BUILDERS)
     # The top layer builds the proposal (networks load on first use, in the workers) and injects it.
     proposal = build_proposal(cfg["proposal"])

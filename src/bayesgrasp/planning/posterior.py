@@ -382,6 +382,7 @@ class GraspPosterior:
         prior_high: Sequence[float] = CROP_HIGH,
         fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
         n_points: int = N_POINTS,
+        prior_sampler: str = "envelope",
     ) -> GraspPosterior:
         """The occupancy grasp prior p(h | o = 1, P) alone, from an already-loaded occupancy network.
 
@@ -397,10 +398,11 @@ class GraspPosterior:
             prior_low, prior_high: box of the fingertip centre, m.
             fingertip_offset: d of c(h) = x + d R e_z, m.
             n_points: size of the point cloud drawn from an :class:`Observation`.
+            prior_sampler: as in :meth:`from_model`.
         """
         model = GraspModel(occupancy, _UnitRatio(dof), dof, labelled=False, success_rate=1.0, prior_low=prior_low,
                            prior_high=prior_high, fingertip_offset=fingertip_offset, n_points=n_points)
-        return cls.from_model(model, observation, rng=rng)
+        return cls.from_model(model, observation, rng=rng, prior_sampler=prior_sampler)
 
     def with_normalised_prior(self, n_normalizer: int, *, generator: SeedLike) -> GraspPosterior:
         """This posterior with its occupancy grasp prior normalised (``log_prior`` a density, not up to log Z).

@@ -105,13 +105,18 @@ class OccupancyPriorProposal(Proposal):
         n_normalizer: uniform points of the normaliser's estimate (>= 2).
         normalizer_seed: their seed.
         name: recorded in every row it proposes.
+        prior_sampler: how prior draws are made: ``"rejection"`` (default, from the uniform box:
+            what every dataset before issue 16 used, so their seeds reproduce them) or
+            ``"envelope"`` (the same law from a grid envelope, several times fewer occupancy
+            evaluations; docs/BENCHMARKS.md section 12).
     """
 
     needs_context = True
 
     def __init__(self, dof: int = 6, *, network: NetworkLike, low: Sequence[float] | None = None,
                  high: Sequence[float] | None = None, fingertip_offset: float | None = None,
-                 n_normalizer: int = 32768, normalizer_seed: int = 0, name: str = "occupancy_prior") -> None:
+                 n_normalizer: int = 32768, normalizer_seed: int = 0, name: str = "occupancy_prior",
+                 prior_sampler: str = "rejection") -> None:
         if dof not in (4, 6):
             raise ValueError(f"dof must be 4 or 6, got {dof!r}")
         if isinstance(n_normalizer, bool) or not isinstance(n_normalizer, int) or n_normalizer < 2:
@@ -125,6 +130,7 @@ class OccupancyPriorProposal(Proposal):
             raise ValueError(f"low and high must be 3 numbers each with low < high, got {self.low}, {self.high}")
         self.fingertip_offset = PANDA_FINGERTIP_OFFSET if fingertip_offset is None else float(fingertip_offset)
         self.n_normalizer, self.normalizer_seed = n_normalizer, int(normalizer_seed)
+        self.prior_sampler = _check_prior_sampler(prior_sampler)
         self._network_arg = network
         self._network: nn.Module | None = network if isinstance(network, nn.Module) else None
         self.name = name
@@ -156,7 +162,7 @@ class OccupancyPriorProposal(Proposal):
             return self._cache[1]
         post = GraspPosterior.from_occupancy(
             self.network, _observed_points(ctx, self.name), self.dof, rng=0, prior_low=self.low,
-            prior_high=self.high, fingertip_offset=self.fingertip_offset,
+            prior_high=self.high, fingertip_offset=self.fingertip_offset, prior_sampler=self.prior_sampler,
         ).with_normalised_prior(self.n_normalizer, generator=self.normalizer_seed)
         self._cache = (ctx, post)
         return post
@@ -213,13 +219,15 @@ class RatioPosteriorProposal(Proposal):
         normalizer_seed: seed of the prior normaliser and of Z_r's pool.
         n_normalizer: uniform points of the prior normaliser.
         name: recorded in every row it proposes.
+        prior_sampler: the prior candidates' sampler, as in :class:`OccupancyPriorProposal`
+            (default ``"rejection"``: the datasets made before issue 16).
     """
 
     needs_context = True
 
     def __init__(self, model: GraspModel | str | Path, *, dof: int | None = None, sha256: str | None = None,
                  n_candidates: int = 8192, normalizer_seed: int = 0, n_normalizer: int = 32768,
-                 name: str = "posterior") -> None:
+                 name: str = "posterior", prior_sampler: str = "rejection") -> None:
         if isinstance(n_candidates, bool) or not isinstance(n_candidates, int) or n_candidates < 2:
             raise ValueError(f"n_candidates must be an int >= 2, got {n_candidates!r}")
         if isinstance(n_normalizer, bool) or not isinstance(n_normalizer, int) or n_normalizer < 2:
@@ -239,6 +247,7 @@ class RatioPosteriorProposal(Proposal):
             raise ValueError(f"dof must be 4 or 6, got {dof!r}")
         self.dof, self.sha256, self.n_candidates = dof, sha256, n_candidates
         self.normalizer_seed, self.n_normalizer, self.name = int(normalizer_seed), n_normalizer, name
+        self.prior_sampler = _check_prior_sampler(prior_sampler)
         self._cache: tuple[ProposalContext, GraspPosterior, float] | None = None
 
     @property
@@ -273,7 +282,8 @@ class RatioPosteriorProposal(Proposal):
         # context: an id()-keyed cache handed one scene's prior to another scene's context).
         if self._cache is not None and self._cache[0] is ctx:
             return self._cache[1], self._cache[2]
-        post = GraspPosterior.from_model(self.model, _observed_points(ctx, self.name), rng=0)
+        post = GraspPosterior.from_model(self.model, _observed_points(ctx, self.name), rng=0,
+                                         prior_sampler=self.prior_sampler)
         post = post.with_normalised_prior(self.n_normalizer, generator=self.normalizer_seed)
         log_z = post.sample_sir(0, self.n_candidates, generator=self.normalizer_seed).log_evidence
         self._cache = (ctx, post, log_z)
@@ -300,6 +310,12 @@ class RatioPosteriorProposal(Proposal):
             return post.log_prob(_to_prior_form(h, self.dof)).to(torch.float64) - log_z
 
 
+def _check_prior_sampler(value: object) -> str:
+    if value not in ("rejection", "envelope"):
+        raise ValueError(f"prior_sampler must be 'rejection' or 'envelope', got {value!r}")
+    return str(value)
+
+
 def _occupancy_prior(spec: Mapping[str, Any]) -> Proposal:
     from bayesgrasp.models import load_default_occupancy
 
@@ -314,9 +330,10 @@ def _posterior(spec: Mapping[str, Any]) -> Proposal:
 
 
 #: Builders of the proposal types above the data layer, for the data layer's ``builders``:
-#: ``{"type": "occupancy_prior", "dof", "low", "high", "n_normalizer", "normalizer_seed"}``
+#: ``{"type": "occupancy_prior", "dof", "low", "high", "n_normalizer", "normalizer_seed", "prior_sampler"}``
 #: (the shipped occupancy network) and
-#: ``{"type": "posterior", "model": STEM, "dof", "sha256", "n_candidates", "n_normalizer", "normalizer_seed"}``
+#: ``{"type": "posterior", "model": STEM, "dof", "sha256", "n_candidates", "n_normalizer", "normalizer_seed",
+#: "prior_sampler"}``
 #: (a trained GraspModel's posterior).
 PROPOSAL_BUILDERS: dict[str, ProposalBuilder] = {"occupancy_prior": _occupancy_prior, "posterior": _posterior}
 
