@@ -91,3 +91,20 @@ def test_benchmark_refuses_bad_models_and_arguments(tmp_path, capsys, tiny_grasp
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["benchmark", "--planner", "gpd", "--out", str(tmp_path / "g")])
+
+
+def test_plan_options_reach_the_map_planner_and_are_checked():
+    from bayesgrasp.cli._common import json_object
+    from bayesgrasp.cli.benchmark import make_planner_factory
+
+    assert json_object(None, "--plan-options") == {}
+    assert json_object('{"steps": 3}', "--plan-options") == {"steps": 3}
+    for bad in ("[1, 2]", "{steps: 3}"):
+        with pytest.raises(ValueError, match="--plan-options must be a JSON object"):
+            json_object(bad, "--plan-options")
+    planner = make_planner_factory("map4", None, {"steps": 3, "n_prior": 20})(0)
+    assert planner.plan_options == {"steps": 3, "n_prior": 20}
+    with pytest.raises(TypeError, match="unknown plan option"):
+        make_planner_factory("map4", None, {"stepz": 3})
+    with pytest.raises(ValueError, match="only applies to map4 / map6"):
+        make_planner_factory("antipodal", None, {"steps": 3})

@@ -9,8 +9,10 @@ load or scenes simulate, instead of a traceback after the work is done.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
+from typing import Any
 
 __all__ = ["OutputPathError", "output_dir", "output_file", "output_stem"]
 
@@ -72,3 +74,16 @@ def output_stem(path: str | os.PathLike[str], what: str = "--out") -> Path:
         if target.is_dir():
             raise OutputPathError(f"{what} {path}: {target} is an existing folder, not a file")
     return path
+
+
+def json_object(text: str | None, flag: str) -> dict[str, Any]:
+    """The JSON object given to ``flag`` ({} for None); ValueError naming the flag otherwise."""
+    if text is None or text == "":
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{flag} must be a JSON object, got {text!r}: {err}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{flag} must be a JSON object, got {text!r}")
+    return value

@@ -12,7 +12,6 @@ folders side by side with the published figures
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections.abc import Callable
@@ -166,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
     from bayesgrasp.benchmark.metrics import markdown_table
     from bayesgrasp.benchmark.rounds import RoundConfig, run_benchmark
-    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.cli._common import json_object, output_dir
 
     output_dir(args.out)
     seeds = parse_seeds(args.seeds)
@@ -175,15 +174,7 @@ def run(args: argparse.Namespace) -> int:
     config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
                          views=args.views, noise=args.noise, image_scale=args.image_scale,
                          **({} if args.arm is None else {"arm": args.arm, "max_replans": args.max_replans}))
-    plan_options = None
-    if args.plan_options is not None:
-        try:
-            plan_options = json.loads(args.plan_options)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}: {err}") from None
-        if not isinstance(plan_options, dict):
-            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}")
-    factory = make_planner_factory(args.planner, args.model, plan_options)
+    factory = make_planner_factory(args.planner, args.model, json_object(args.plan_options, "--plan-options"))
     bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
                desc=f"{args.planner} {config.name}", dynamic_ncols=True)
 

@@ -433,7 +433,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.cli._common import json_object, output_dir
 
     output_dir(args.out)
     if args.threads < 1:
@@ -442,14 +442,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--samples must be >= 0, got {args.samples}")
     if args.seed < 0 or args.plan_seed < 0:
         raise ValueError("--seed and --plan-seed must be >= 0")
-    options: dict[str, Any] = {}
-    if args.plan_options:
-        try:
-            options = json.loads(args.plan_options)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}: {err}") from None
-        if not isinstance(options, dict):
-            raise ValueError(f"--plan-options must be a JSON object, got {args.plan_options!r}")
+    options = json_object(args.plan_options, "--plan-options")
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
 
