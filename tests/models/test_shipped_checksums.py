@@ -87,3 +87,14 @@ def test_an_edited_shipped_occupancy_json_is_refused(tmp_path, monkeypatch) -> N
     _forge(js, high=[0.6, 0.6, 0.6])
     with pytest.raises(CheckpointError, match="bayesgrasp pins"):
         models.load_default_occupancy()
+
+
+def test_shipped_round1_model_loads_by_name_and_is_pinned() -> None:
+    m = models.load_grasp_model(6, "grasp6_r1")
+    assert int(m.dof) == 6
+    with pytest.raises(ValueError, match="6-DoF grasp model, 4-DoF needed"):
+        models.load_grasp_model(4, "grasp6_r1")
+    with pytest.raises(FileNotFoundError):
+        models.load_grasp_model(6, "grasp6_r2")  # not shipped, no such path
+    meta = json.loads((models.MODELS_DIR / "grasp6_r1.json").read_text())
+    assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r1"]

@@ -103,6 +103,9 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_default": DEFAULT_GRASP_CHECKSUM[6],
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
     "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
+    # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test; not the default yet:
+    # no calibrator). ``load_grasp_model(6, "grasp6_r1")``, ``--model grasp6_r1``.
+    "grasp6_r1": "3c1848a36efe60eca340bd8c22fae2e3cb54989d6afa0cbf0c2d358bff481c9a",
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
@@ -200,7 +203,9 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     Args:
         dof: 4 or 6; the model's DoF must match.
         stem: a checkpoint written by ``bayesgrasp.models.checkpoint.save`` (a trailing
-            ``.pt``/``.json`` is accepted); None for :func:`load_default_grasp_model`.
+            ``.pt``/``.json`` is accepted), or the name of a grasp checkpoint shipped in
+            :data:`MODELS_DIR` (e.g. ``"grasp6_r1"``) when no such path exists; None for
+            :func:`load_default_grasp_model`.
         option, dof_option: the command-line flags to name in error messages.
 
     Raises:
@@ -222,6 +227,10 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     base = Path(stem)
     if base.suffix in (".pt", ".json"):
         base = base.with_suffix("")
+    shipped = MODELS_DIR / base.name
+    if (len(base.parts) == 1 and base.name in SHIPPED_CHECKSUMS and not base.with_name(base.name + ".json").exists()
+            and shipped.with_name(base.name + ".json").is_file()):
+        base = shipped  # a shipped checkpoint by name
     missing = [str(base.with_name(base.name + ext)) for ext in (".pt", ".json") if not base.with_name(base.name + ext).is_file()]
     if missing:
         raise FileNotFoundError(f"{option} {stem}: checkpoint file(s) not found: {', '.join(missing)}")
