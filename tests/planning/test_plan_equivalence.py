@@ -50,3 +50,15 @@ def test_plan_matches_the_member_by_member_code(dof: int) -> None:
     assert float(np.abs(result.best.h.numpy() - np.array(h)).max()) < 1e-4
     assert result.map_result.start_index.tolist() == start_index
     assert abs(float(result.map_result.values[0]) - values[0]) < 1e-3
+
+
+@pytest.mark.parametrize("dof", [4, 6])
+def test_shipped_posterior_evaluates_an_empty_batch(dof: int) -> None:
+    from bayesgrasp.planning.posterior import GraspPosterior
+
+    post = GraspPosterior.from_model(load_default_grasp_model(dof), cloud(), rng=0)
+    empty = torch.zeros(0, 5 if dof == 4 else 7, dtype=torch.float64)
+    assert post.log_prob(empty).shape == (0,)
+    assert post.log_ratio(empty).shape == (0,)
+    h = post.posterior.sample_prior(3, generator=0)
+    assert post.log_prob(h).shape == (3,) and bool(torch.isfinite(post.log_prob(h)).all())

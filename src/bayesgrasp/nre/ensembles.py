@@ -185,6 +185,8 @@ class RatioEnsemble(nn.Module):
                 prepared["planes"] = stacked.stacked_planes(x_one).map(lambda p: p.contiguous())
             theta = stacked.check_theta(theta)
             shape = theta.shape[:-1]
+            if theta.numel() == 0:  # no grasps: nothing to crop (the box reshape needs >= 1 row)
+                return combine_log_ratios(theta.new_zeros(stacked.k, *shape).to(stacked.dtype), self.combine)
             flat = theta.reshape(1, -1, theta.shape[-1])
             out = stacked.member_log_r_planes(flat, prepared["planes"])  # (K, 1, M)
             return combine_log_ratios(out.reshape(out.shape[0], *shape), self.combine)
