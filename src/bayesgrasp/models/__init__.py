@@ -103,9 +103,9 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_default": DEFAULT_GRASP_CHECKSUM[6],
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
     "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
-    # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test; not the default yet:
-    # no calibrator). ``load_grasp_model(6, "grasp6_r1")``, ``--model grasp6_r1``.
-    "grasp6_r1": "3c1848a36efe60eca340bd8c22fae2e3cb54989d6afa0cbf0c2d358bff481c9a",
+    # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator;
+    # not the default yet). ``load_grasp_model(6, "grasp6_r1")``, ``--model grasp6_r1``.
+    "grasp6_r1": "170088f14db3c952bf6aa685850325f9e62d544b157ba48e8d3f679c17e1dd53",
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
