@@ -187,32 +187,14 @@ def test_bad_input_is_refused_by_name() -> None:
         build_proposal({"type": "uniform", "lo": [0, 0, 0]})
 
 
-def _mass_in_box(prop, ctx, lo, hi, dof: int, n: int = 20000, seed: int = 11):
-    """(P_q(box) from q's samples, E_u[q / u 1_box] from q's density, combined standard error)."""
-    s = prop.sample(n, seed, ctx)
-    inside = ((s.position >= lo) & (s.position <= hi)).all(-1).double()
-    box = UniformBox(lo, hi)
-    g = torch.Generator().manual_seed(seed + 1)
-    x = box.sample((n,), generator=g).to(torch.float64)
-    if dof == 4:
-        other = ((torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * math.pi)[:, None]
-        log_u = box.log_prob(x) - math.log(2 * math.pi)
-    else:
-        other = UniformSphere(3, dtype=torch.float64).sample((n,), generator=g)
-        log_u = box.log_prob(x) - UniformSphere(3, dtype=torch.float64).log_area
-    ratio = torch.exp(prop.log_prob(torch.cat([x, other], -1), ctx) - log_u)
-    se = math.sqrt(float(inside.var()) / n + float(ratio.var()) / n)
-    return float(inside.mean()), float(ratio.mean()), se
-
-
-def test_top_down_surface_density_matches_its_sampler() -> None:
+def test_top_down_surface_density_matches_its_sampler(mass_in_box) -> None:
     from bayesgrasp.data.proposals import TopDownSurfaceProposal
 
     prop = TopDownSurfaceProposal(sigma=0.02, standoff_min=0.0, standoff_max=0.03)
     ctx = _context()
     lo = torch.tensor([0.10, 0.10, 0.06], dtype=torch.float64)
     hi = torch.tensor([0.20, 0.20, 0.16], dtype=torch.float64)
-    p_box, est, se = _mass_in_box(prop, ctx, lo, hi, dof=4)
+    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=4)
     assert 0.5 < p_box < 0.999
     assert abs(est - p_box) < 4 * se, (est, p_box)
     b = prop.sample(200, 0, ctx)

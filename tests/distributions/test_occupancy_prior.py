@@ -210,6 +210,9 @@ def test_sample_uses_configured_sampler(l_prior):
     assert bool(torch.isfinite(prior.log_prob(x)).all())
     y = l_prior.sample((5,), generator=1)
     assert torch.equal(y, l_prior.sample((5,), generator=1))
+    for sampler in ("rejection", "envelope", "hmc"):  # no rows asked: none drawn
+        empty = OccupancyPointPrior(l_prior.log_occupancy, LOW, HIGH, sampler=sampler).sample((0,), generator=0)
+        assert empty.shape == (0, 3)
     env = OccupancyPointPrior(l_prior.log_occupancy, LOW, HIGH, sampler="envelope")
     z = env.sample((6,), generator=1)
     assert z.shape == (6, 3) and torch.equal(z, env.sample((6,), generator=1))

@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from bayesgrasp.data.proposals import MixtureProposal, ProposalContext
-from bayesgrasp.distributions import UniformBox, UniformSphere
 from bayesgrasp.distributions.occupancy_prior import OccupancyGraspPrior, OccupancyPointPrior, network_log_occupancy
 from bayesgrasp.models import checkpoint, load_default_occupancy
 from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble, planes_to_tensor
@@ -60,33 +59,15 @@ def _high_grasp_model(occupancy) -> GraspModel:
     return model.eval()
 
 
-def _mass_in_box(prop, ctx, lo, hi, dof: int, n: int = 20000, seed: int = 11):
-    """(P_q(box) from q's samples, E_u[q / u 1_box] from q's density, combined standard error)."""
-    s = prop.sample(n, seed, ctx)
-    inside = ((s.position >= lo) & (s.position <= hi)).all(-1).double()
-    box = UniformBox(lo, hi)
-    g = torch.Generator().manual_seed(seed + 1)
-    x = box.sample((n,), generator=g).to(torch.float64)
-    if dof == 4:
-        other = ((torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * math.pi)[:, None]
-        log_u = box.log_prob(x) - math.log(2 * math.pi)
-    else:
-        other = UniformSphere(3, dtype=torch.float64).sample((n,), generator=g)
-        log_u = box.log_prob(x) - UniformSphere(3, dtype=torch.float64).log_area
-    ratio = torch.exp(prop.log_prob(torch.cat([x, other], -1), ctx) - log_u)
-    se = math.sqrt(float(inside.var()) / n + float(ratio.var()) / n)
-    return float(inside.mean()), float(ratio.mean()), se
-
-
 @pytest.mark.parametrize("dof", [4, 6])
-def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int) -> None:
+def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int, mass_in_box) -> None:
     prop = OccupancyPriorProposal(dof, network=load_default_occupancy)  # a loader: called on first use
     ctx = _box_cloud()
     lo = torch.tensor(LOW, dtype=torch.float64)
     hi = torch.tensor(HIGH, dtype=torch.float64)
     # Over the prior's whole box the mass is 1 (the fingertip centre never leaves it; x can, by 5 cm,
     # so integrate x over the box grown by the fingertip offset).
-    p_box, est, se = _mass_in_box(prop, ctx, lo - 0.05, hi + 0.05, dof, n=40000)
+    p_box, est, se = mass_in_box(prop, ctx, lo - 0.05, hi + 0.05, dof, n=40000)
     assert p_box == 1.0
     assert abs(est - 1.0) < 4 * se + 0.03, est  # + the normaliser's own Monte Carlo error (~2 %)
     b = prop.sample(300, 5, ctx)
@@ -94,13 +75,14 @@ def test_occupancy_prior_proposal_is_normalised_and_matches_its_sampler(dof: int
     assert prop.name == "occupancy_prior" and (b.angle is not None) == (dof == 4)
 
 
-def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_high(tmp_path, occupancy) -> None:
+def test_ratio_posterior_proposal_is_normalised_and_draws_where_the_ratio_is_high(
+        tmp_path, occupancy, mass_in_box) -> None:
     model = _high_grasp_model(occupancy)
     ctx = _box_cloud()
     checkpoint.save(model, tmp_path / "m")
     prop = RatioPosteriorProposal(str(tmp_path / "m"), dof=6, n_candidates=4096)
     lo, hi = torch.tensor(LOW, dtype=torch.float64) - 0.05, torch.tensor(HIGH, dtype=torch.float64) + 0.05
-    p_box, est_mass, se = _mass_in_box(prop, ctx, lo, hi, 6, n=20000)
+    p_box, est_mass, se = mass_in_box(prop, ctx, lo, hi, 6, n=20000)
     assert abs(est_mass - 1.0) < 4 * se + 0.03, est_mass  # Z_r is estimated, q integrates to 1
     prior = OccupancyPriorProposal(6, network=occupancy)
     prior_z = prior.sample(4000, 1, ctx).position[:, 2].mean()

@@ -579,6 +579,8 @@ class OccupancyPointPrior(Distribution):
         if generator is None:
             raise TypeError("sample needs generator (an int seed or torch.Generator); bayesgrasp never uses the global RNG")
         shape = torch.Size(sample_shape)
+        if math.prod(shape) == 0:  # e.g. a mixture component given no rows
+            return self.low.new_zeros(*shape, 3)
         n = max(int(math.prod(shape)), 1)
         if self.sampler == "rejection":
             x = self.sample_rejection(n, generator=generator).samples

@@ -172,13 +172,10 @@ class OccupancyPriorProposal(Proposal):
         return self.posterior(context).prior
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
-        """``n`` exact prior draws (rejection) with their ``log_q`` (n,); ``n = 0`` draws nothing."""
+        """``n`` exact prior draws with their ``log_q`` (n,); ``n = 0`` draws nothing."""
         n = check_count(n)
         g = torch_generator(generator)
         prior = self.prior(context)
-        if n == 0:  # a mixture may give this component no rows (the prior's sampler needs n >= 1)
-            return _batch_from_prior_form(torch.zeros(0, 5 if self.dof == 4 else 7, dtype=torch.float64), self.dof,
-                                          lambda h: torch.zeros(0, dtype=torch.float64))
         with torch.no_grad():
             hp = prior.sample((n,), generator=g).to(torch.float64)
         return _batch_from_prior_form(hp, self.dof, lambda h: self.log_prob(h, context))
@@ -304,8 +301,6 @@ class RatioPosteriorProposal(Proposal):
         """log q(h) = log r(S = 1 | h) + log p_0(h) - log Z_r: h (n, 7) [(n, 4) for dof 4] -> (n,) float64."""
         h = self._check_h(h)
         post, log_z = self.posterior(context)
-        if h.shape[0] == 0:  # no rows to evaluate (the batched ratio needs at least one)
-            return torch.zeros(0, dtype=torch.float64)
         with torch.no_grad():
             return post.log_prob(_to_prior_form(h, self.dof)).to(torch.float64) - log_z
 
