@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from bayesgrasp import models
 from bayesgrasp.models import checkpoint
@@ -37,8 +38,9 @@ def test_every_shipped_json_carries_its_pinned_checksum() -> None:
         assert meta["format_version"] == checkpoint.FORMAT_VERSION
         assert meta["checksum"] == pin == models.pinned_checksum(models.MODELS_DIR / f"{name}.json")
         assert meta["sha256"] == hashlib.sha256((models.MODELS_DIR / f"{name}.pt").read_bytes()).hexdigest()
-    assert models.DEFAULT_GRASP_CHECKSUM == {4: models.SHIPPED_CHECKSUMS["grasp4_default"],
-                                             6: models.SHIPPED_CHECKSUMS["grasp6_default"]}
+    assert models.DEFAULT_GRASP_NAME == {4: "grasp4_default", 6: "grasp6_r1"}
+    assert models.DEFAULT_GRASP_CHECKSUM == {dof: models.SHIPPED_CHECKSUMS[name]
+                                             for dof, name in models.DEFAULT_GRASP_NAME.items()}
     assert models.DEFAULT_OCCUPANCY_CHECKSUM == models.SHIPPED_CHECKSUMS["occupancy_default"]
     for dof in (4, 6):
         assert checkpoint.read_metadata(models.default_grasp_stem(dof))["sha256"] == models.DEFAULT_GRASP_SHA256[dof]
@@ -92,6 +94,13 @@ def test_an_edited_shipped_occupancy_json_is_refused(tmp_path, monkeypatch) -> N
 def test_shipped_round1_model_loads_by_name_and_is_pinned() -> None:
     m = models.load_grasp_model(6, "grasp6_r1")
     assert int(m.dof) == 6
+    # the 6-DoF default is round 1; the first model stays loadable by its name, and the generic
+    # name grasp6_default (the old file name) means the default
+    assert models.default_grasp_stem(6) == models.MODELS_DIR / "grasp6_r1"
+    assert checkpoint.read_metadata(models.MODELS_DIR / "grasp6_r0")["sha256"] != models.DEFAULT_GRASP_SHA256[6]
+    r0, default = models.load_grasp_model(6, "grasp6_r0"), models.load_grasp_model(6, "grasp6_default")
+    same = lambda a, b: all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))  # noqa: E731
+    assert same(default, m) and not same(r0, m)
     with pytest.raises(ValueError, match="6-DoF grasp model, 4-DoF needed"):
         models.load_grasp_model(4, "grasp6_r1")
     with pytest.raises(FileNotFoundError):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from bayesgrasp.models import load_default_grasp_model
+from bayesgrasp.models import load_default_grasp_model, load_grasp_model
 from bayesgrasp.planning import plan
 
 #: dof -> (best h, start_index of the ranked starts, ranked values) from commit 7e81daa.
@@ -27,6 +27,11 @@ BEFORE = {
         [6, 0, 4, 8, 5, 1, 3, 9, 7, 2],
         [5.224605, 5.002497, 4.939909, 4.931399, 4.712732, 4.687463, 4.439838, 4.155377, 4.139722, 4.116036]),
 }
+
+
+def recorded_model(dof: int):
+    """The model the values were recorded with: the 6-DoF default of that time is ``grasp6_r0`` now."""
+    return load_grasp_model(6, "grasp6_r0") if dof == 6 else load_default_grasp_model(4)
 
 
 def cloud() -> np.ndarray:
@@ -43,7 +48,7 @@ def test_plan_matches_the_member_by_member_code(dof: int) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as recorded
     try:
-        result = plan(cloud(), load_default_grasp_model(dof), generator=0, prior_sampler="rejection", steps=50)
+        result = plan(cloud(), recorded_model(dof), generator=0, prior_sampler="rejection", steps=50)
     finally:
         torch.set_num_threads(threads)
     h, start_index, values = BEFORE[dof]

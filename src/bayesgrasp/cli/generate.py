@@ -90,13 +90,18 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def posterior_config(cfg: dict, stem: str, prior_weight: float, n_candidates: int, n_normalizer: int) -> dict:
-    """``cfg`` with the proposal of a sequential round from model ``stem`` (``default`` = shipped)."""
+    """``cfg`` with the proposal of a sequential round from model ``stem`` (``default`` = the shipped
+    default of the config's DoF; a shipped model's name such as ``grasp6_r0``; or a checkpoint stem)."""
     from bayesgrasp.planning.sequential import round_config
 
-    if stem == "default":
-        from importlib import resources
+    from pathlib import Path
 
-        stem = str(resources.files("bayesgrasp.models") / f"grasp{cfg['dof']}_default")
+    from bayesgrasp.models import MODELS_DIR, SHIPPED_CHECKSUMS, default_grasp_stem
+
+    if stem == "default":
+        stem = str(default_grasp_stem(int(cfg["dof"])))
+    elif stem in SHIPPED_CHECKSUMS and not Path(stem + ".json").exists():
+        stem = str(MODELS_DIR / stem)  # a shipped model by name, e.g. grasp6_r0
     return round_config(cfg, stem, int(cfg["dof"]), prior_weight=prior_weight, n_candidates=n_candidates,
                         n_normalizer=n_normalizer)
 

@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # the bottom layer imports no other subpackage, not even for 
 
 __all__ = [
     "DEFAULT_GRASP_CHECKSUM",
+    "DEFAULT_GRASP_NAME",
     "DEFAULT_GRASP_SHA256",
     "DEFAULT_OCCUPANCY_CHECKSUM",
     "DEFAULT_OCCUPANCY_SHA256",
@@ -90,22 +91,30 @@ def load_default_occupancy() -> nn.Module:
     return net.eval()
 
 
+DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r1"}
+"""Name (stem in :data:`MODELS_DIR`) of the default grasp model per DoF.  The 6-DoF default is
+``grasp6_r1`` (issue 13's round-1 model: standard training objects, the faithful lift test),
+which beat the first 6-DoF model, kept as ``grasp6_r0`` (it was ``grasp6_default``; the
+proposal of the round-1 data and the plan-equivalence test need it), on the same benchmark
+rounds (docs/BENCHMARKS.md section 11.6)."""
+
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
+    6: "170088f14db3c952bf6aa685850325f9e62d544b157ba48e8d3f679c17e1dd53",
 }
-"""Checksum of ``grasp{4,6}_default.json`` per DoF: class, config (``max_opening``,
+"""Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
 weights' sha256, so an edited planning parameter is refused like a changed weight."""
 
 SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp4_default": DEFAULT_GRASP_CHECKSUM[4],
-    "grasp6_default": DEFAULT_GRASP_CHECKSUM[6],
+    # The first 6-DoF model (``random_urdfs``, the old lift test), the default until issue 13's round 1.
+    "grasp6_r0": "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
     "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
-    # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator;
-    # not the default yet). ``load_grasp_model(6, "grasp6_r1")``, ``--model grasp6_r1``.
-    "grasp6_r1": "170088f14db3c952bf6aa685850325f9e62d544b157ba48e8d3f679c17e1dd53",
+    # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator):
+    # the 6-DoF default.
+    "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
@@ -159,9 +168,9 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
     4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
-    6: "67eaa24862f7cc3658c5f10063510c128a4e27416e9dae01e6e75fdb45a48abb",
+    6: "5d22dd90211f811be5048dc70ccf9d21795a5ae455dd248fb4eba8519e4e4ab5",
 }
-"""sha256 of ``grasp{4,6}_default.pt`` per DoF (the trained GraspModel: occupancy
+"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r1.pt``) (the trained GraspModel: occupancy
 network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
 
 
@@ -169,7 +178,7 @@ def default_grasp_stem(dof: int) -> Path:
     """Stem of the shipped grasp model of ``dof`` (4 or 6)."""
     if dof not in (4, 6):
         raise ValueError(f"dof must be 4 or 6, got {dof!r}")
-    return MODELS_DIR / f"grasp{dof}_default"
+    return MODELS_DIR / DEFAULT_GRASP_NAME[dof]
 
 
 def load_default_grasp_model(dof: int = 4) -> nn.Module:
@@ -204,8 +213,8 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
         dof: 4 or 6; the model's DoF must match.
         stem: a checkpoint written by ``bayesgrasp.models.checkpoint.save`` (a trailing
             ``.pt``/``.json`` is accepted), or the name of a grasp checkpoint shipped in
-            :data:`MODELS_DIR` (e.g. ``"grasp6_r1"``) when no such path exists; None for
-            :func:`load_default_grasp_model`.
+            :data:`MODELS_DIR` (e.g. ``"grasp6_r0"``) when no such path exists; None, or
+            ``"grasp{dof}_default"`` when no such path exists, for :func:`load_default_grasp_model`.
         option, dof_option: the command-line flags to name in error messages.
 
     Raises:
@@ -227,6 +236,8 @@ def load_grasp_model(dof: int, stem: str | Path | None = None, *, option: str = 
     base = Path(stem)
     if base.suffix in (".pt", ".json"):
         base = base.with_suffix("")
+    if len(base.parts) == 1 and base.name == f"grasp{dof}_default" and not base.with_name(base.name + ".json").exists():
+        return load_grasp_model(dof, None, option=option, dof_option=dof_option)  # the default by its generic name
     shipped = MODELS_DIR / base.name
     if (len(base.parts) == 1 and base.name in SHIPPED_CHECKSUMS and not base.with_name(base.name + ".json").exists()
             and shipped.with_name(base.name + ".json").is_file()):
