@@ -142,3 +142,46 @@ def test_ensemble_spread_is_the_members_calibrated_probabilities(labelled):
     got = torch.tensor([g.success_probability_spread for g in result.grasps], dtype=want.dtype)
     torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
     assert bool((got >= 0).all())
+
+
+def test_plan_reports_its_optimised_grasps_through_the_optimum_calibrator(tmp_path):
+    # A model may carry a second map for the grasps an optimiser returned (the MAP's winner's
+    # curse): plan()'s grasps go through it, every other probability through the general one.
+    general, optimum = temperature(2.5, -1.0), temperature(0.5, 1.5)
+    checkpoint.save(GraspModel(**{**_parts(), "calibrator": general, "optimum_calibrator": optimum}), tmp_path / "m")
+    model = checkpoint.load(tmp_path / "m")
+    assert model.optimum_calibrator.to_dict() == optimum.to_dict()
+    raw = plan(cloud(), tiny_model(), generator=0, **OPTIONS)
+    out = plan(cloud(), model, generator=0, **OPTIONS)
+    p_raw = np.array([g.success_probability for g in raw.grasps])
+    p_out = np.array([g.success_probability for g in out.grasps])
+    assert np.allclose(p_out, optimum(p_raw), rtol=0, atol=1e-12)
+    assert np.abs(p_out - general(p_raw)).max() > 1e-3
+    # posterior samples and the scene's rate keep the general map
+    hs = torch.stack([g.h for g in out.grasps])
+    rate = out.success_rate.success_rate
+    assert torch.allclose(out.posterior.success_probability(hs, rate),
+                          torch.as_tensor(general(p_raw), dtype=torch.float64), atol=1e-12)
+    assert torch.allclose(out.posterior.success_probability(hs, rate, optimised=True),
+                          torch.as_tensor(p_out, dtype=torch.float64), atol=1e-12)
+    # the checksum covers it
+    meta = json.loads((tmp_path / "m.json").read_text())
+    meta["config"]["optimum_calibrator"]["temperature"] = 1.0
+    (tmp_path / "m.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="config.optimum_calibrator"):
+        checkpoint.load(tmp_path / "m")
+
+
+def test_a_model_without_an_optimum_calibrator_uses_its_general_one_for_plans():
+    model = tiny_model(temperature(2.5, -1.0))
+    assert model.optimum_calibrator is None and "optimum_calibrator" not in model.get_config()
+    post = GraspPosterior.from_model(model, cloud(), rng=0)
+    h = post.prior.sample((16,), generator=1)
+    torch.testing.assert_close(post.success_probability(h, 0.3, optimised=True), post.success_probability(h, 0.3),
+                               rtol=0, atol=0)
+
+
+def _parts() -> dict:
+    """The constructor arguments of :func:`tiny_model` (labelled), to add calibrators to."""
+    m = tiny_model()
+    return dict(occupancy=m.occupancy, ratio=m.ratio, dof=4, n_points=256, labelled=True, success_rate=None)

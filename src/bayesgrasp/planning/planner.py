@@ -340,9 +340,10 @@ def plan_posterior(
     with torch.no_grad():
         log_r = posterior.log_ratio(pts, 1.0)
         log_p = posterior.log_prior(pts)
-    p_succ = posterior.success_probability(pts, success.success_rate) if math.isfinite(success.success_rate) \
-        else torch.full((len(keep),), float("nan"))
-    members = posterior.member_success_probabilities(pts, success.success_rate) \
+    # the optimised grasps' calibration (the model's optimum calibrator, when it has one)
+    p_succ = posterior.success_probability(pts, success.success_rate, optimised=True) \
+        if math.isfinite(success.success_rate) else torch.full((len(keep),), float("nan"))
+    members = posterior.member_success_probabilities(pts, success.success_rate, optimised=True) \
         if math.isfinite(success.success_rate) else None
     spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
     T_ws = grasp_pose_workspace(pts).numpy()

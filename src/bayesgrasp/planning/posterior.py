@@ -138,6 +138,11 @@ class GraspModel(nn.Module):
         calibrator: optional fitted :class:`~bayesgrasp.inference.calibration.Calibrator` (or its
             ``to_dict()``), stored in the checkpoint's config, applied to every p(S = 1 | h, obs)
             reported (:meth:`GraspPosterior.success_probability`); None: the raw estimate.
+        optimum_calibrator: optional calibrator of the grasps the planner optimised (the MAP and
+            its ranked alternatives, ``success_probability(..., optimised=True)``), fitted on the
+            outcomes of such grasps: a local maximum of the learned ratio is where it is most
+            over-confident (the winner's curse; docs/BENCHMARKS.md section 11.7), so a map fitted
+            on prior and posterior draws does not hold there.  None: ``calibrator`` for them too.
     """
 
     def __init__(
@@ -154,6 +159,7 @@ class GraspModel(nn.Module):
         max_opening: float = PANDA_MAX_OPENING,
         success_rate: float | None = None,
         calibrator: Calibrator | dict[str, Any] | None = None,
+        optimum_calibrator: Calibrator | dict[str, Any] | None = None,
     ) -> None:
         super().__init__()
         if dof not in (4, 6):
@@ -194,6 +200,7 @@ class GraspModel(nn.Module):
         self.max_opening = float(max_opening)
         self.success_rate = None if success_rate is None else float(success_rate)
         self.calibrator = as_calibrator(calibrator)
+        self.optimum_calibrator = as_calibrator(optimum_calibrator)
 
     def get_config(self) -> dict[str, Any]:
         return {
@@ -208,6 +215,7 @@ class GraspModel(nn.Module):
             "max_opening": self.max_opening,
             "success_rate": self.success_rate,
             **({} if self.calibrator is None else {"calibrator": self.calibrator.to_dict()}),
+            **({} if self.optimum_calibrator is None else {"optimum_calibrator": self.optimum_calibrator.to_dict()}),
         }
 
     @classmethod
@@ -290,6 +298,8 @@ class GraspPosterior:
         self.points = points
         self.planes: Any | None = None  # the encoded observation, when built from a model
         self.calibrator: Calibrator | None = None  # applied by success_probability (the model's, if any)
+        #: applied instead by ``success_probability(..., optimised=True)`` when set (the model's, if any)
+        self.optimum_calibrator: Calibrator | None = None
         #: ``(h (*, D), S) -> (K, *)`` per-member log r of an ensemble (None: a single ratio).
         self.member_log_ratio_fn: Callable[[torch.Tensor, float], torch.Tensor] | None = None
         self.posterior = Posterior(prior, lambda h: log_ratio_fn(h, 1.0), manifold, chunk_size=chunk_size)
@@ -361,6 +371,7 @@ class GraspPosterior:
         )
         post.planes = planes
         post.calibrator = model.calibrator
+        post.optimum_calibrator = getattr(model, "optimum_calibrator", None)
         if callable(getattr(ratio, "member_log_r_embedded", None)) and len(getattr(ratio, "members", [])) > 1:
 
             def member_log_ratio_fn(h: torch.Tensor, success: float) -> torch.Tensor:
@@ -504,13 +515,16 @@ class GraspPosterior:
         den = num + r0 * (1.0 - p)
         return torch.where(den > 0, num / den.clamp_min(1e-300), torch.zeros_like(num))
 
-    def success_probability(self, h: torch.Tensor, success_rate: float) -> torch.Tensor:
+    def success_probability(self, h: torch.Tensor, success_rate: float, *, optimised: bool = False) -> torch.Tensor:
         """p(S = 1 | h, obs) given p(S = 1 | obs) = ``success_rate``: (*, D) -> (*,) in [0, 1].
 
-        Mapped through :attr:`calibrator` when there is one (a model's stored calibrator)."""
-        return self._probability(self.log_ratio, h, success_rate)
+        Mapped through :attr:`calibrator` when there is one (a model's stored calibrator), or,
+        with ``optimised=True`` (grasps an optimiser of this posterior returned, as ``plan``'s),
+        through :attr:`optimum_calibrator` when there is one."""
+        return self._probability(self.log_ratio, h, success_rate, optimised)
 
-    def member_success_probabilities(self, h: torch.Tensor, success_rate: float) -> torch.Tensor | None:
+    def member_success_probabilities(self, h: torch.Tensor, success_rate: float, *,
+                                     optimised: bool = False) -> torch.Tensor | None:
         """Each ensemble member's p(S = 1 | h, obs), formed and calibrated like the ensemble's: (K, *).
 
         None for a single ratio.  Their spread (e.g. the standard deviation over K) is the
@@ -520,22 +534,23 @@ class GraspPosterior:
         if self.member_log_ratio_fn is None:
             return None
         self.manifold.check_point(h, "h")
-        return self._probability(self.member_log_ratio_fn, h, success_rate)
+        return self._probability(self.member_log_ratio_fn, h, success_rate, optimised)
 
     def _probability(self, log_ratio: Callable[[torch.Tensor, float], torch.Tensor], h: torch.Tensor,
-                     success_rate: float) -> torch.Tensor:
+                     success_rate: float, optimised: bool = False) -> torch.Tensor:
         """The calibrated p(S = 1 | h, obs) from a log-ratio function ``(h, S) -> (..., *)``."""
         if not (isinstance(success_rate, (int, float)) and 0.0 <= success_rate <= 1.0):
             raise ValueError(f"success_rate must be in [0, 1], got {success_rate!r}")
         with torch.no_grad():
             r1 = torch.exp(log_ratio(h, 1.0).to(torch.float64))
             if not self.labelled:
-                return self._calibrated((r1 * success_rate).clamp(max=1.0))
+                return self._calibrated((r1 * success_rate).clamp(max=1.0), optimised)
             r0 = torch.exp(log_ratio(h, 0.0).to(torch.float64))
-        return self._calibrated(self._normalised_success(r1, r0, float(success_rate)))
+        return self._calibrated(self._normalised_success(r1, r0, float(success_rate)), optimised)
 
-    def _calibrated(self, p: torch.Tensor) -> torch.Tensor:
-        return p if self.calibrator is None else self.calibrator(p)
+    def _calibrated(self, p: torch.Tensor, optimised: bool = False) -> torch.Tensor:
+        calibrator = self.optimum_calibrator if optimised and self.optimum_calibrator is not None else self.calibrator
+        return p if calibrator is None else calibrator(p)
 
 
 class _UnitRatio(nn.Module):
