@@ -5,6 +5,12 @@ data, trains the factorised ratio, evaluates every row of the seed's Ch. 7
 Table 1 on seen and unseen objects, and writes ``DIR/table.md``,
 ``DIR/results.json`` and ``DIR/table1.png``.  It resumes: run it again and the
 kept stages are skipped.
+
+``bayesgrasp study coverage --out DIR [--budget tiny|reduced]`` is the expected
+coverage of learned grasp posteriors (NRE and balanced NRE) against a
+posterior computed by brute force in the simulator (issue 15): it writes
+``DIR/report.md``, ``DIR/results.json`` and ``DIR/coverage.png``, and resumes
+from the simulated chunks and training checkpoints it finds.
 """
 
 from __future__ import annotations
@@ -41,6 +47,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also write the trained three-finger planner (MultiFingerModel) as STEM.pt + STEM.json, "
                    "usable with bayesgrasp.planning.plan()")
     c.set_defaults(func=run_ch7_cli)
+    v = studies.add_parser(
+        "coverage",
+        help="expected coverage of NRE and balanced NRE grasp posteriors against brute-force simulation",
+        description="One block on the table, top-down grasps h = (x, y, yaw) at a fixed height, nuisances = the "
+        "scene latents; the true p(h | S) on a grid from repeated lift tests per cell, NRE and BNRE trained on "
+        "separate simulations, expected coverage of their grid posteriors. Resumable.",
+    )
+    v.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
+    v.add_argument("--budget", choices=("tiny", "reduced"), default="reduced",
+                   help="reduced (default: 16 x 24 x 12 cells x 6 repeats and 20,000 training simulations, about "
+                   "20 CPU-minutes) or tiny (seconds; a smoke test whose numbers mean nothing)")
+    v.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    v.add_argument("--repeats", type=int, default=None, help="override the simulations per grid cell")
+    v.add_argument("--n-train", type=int, default=None, help="override the training simulations")
+    v.add_argument("--epochs", type=int, default=None, help="override the training epochs")
+    v.add_argument("--stages", default="fidelity,grid,train,evaluate",
+                   help="comma-separated stages (default all: fidelity,grid,train,evaluate)")
+    v.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    v.set_defaults(func=run_coverage_cli)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -105,4 +130,61 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
         from bayesgrasp.experiments.ch7 import export_planner
 
         print(f"wrote the three-finger planner {export_planner(cfg, out, args.ship)}")
+    return 0
+
+
+def run_coverage_cli(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+    from tqdm import tqdm
+
+    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.experiments.coverage import STAGES, budget_config, run_coverage
+
+    out = output_dir(args.out)
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    bad = [s for s in stages if s not in STAGES]
+    if bad or not stages:
+        raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
+    overrides: dict = {"seed": args.seed}
+    for opt, key in (("repeats", "repeats"), ("n_train", "n_train"), ("epochs", "epochs")):
+        value = getattr(args, opt)
+        if value is not None:
+            if value < 1:
+                raise ValueError(f"--{opt.replace('_', '-')} must be >= 1, got {value}")
+            overrides[key] = value
+    cfg = budget_config(args.budget, **overrides)
+    torch.set_num_threads(args.threads)
+    print(f"study coverage, budget {cfg.budget}: {cfg.object_name} at {cfg.center}, grid {'x'.join(map(str, cfg.grid))} "
+          f"cells x {cfg.repeats} repeats ({cfg.n_grid_rows} lift tests), {cfg.n_train} training simulations, "
+          f"{cfg.epochs} epochs, BNRE lambda {cfg.lmbda:g}; {'fast' if cfg.fast_lift else 'full'} lift test; "
+          f"seed {cfg.seed}; out {out}")
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, n: int, total: int) -> None:
+        if stage not in bars:
+            for b in bars.values():
+                b.close()
+            bars[stage] = tqdm(total=total, desc=stage, unit="epoch" if stage.startswith("train ") else "test")
+        bars[stage].update(n)
+
+    t0 = time.perf_counter()
+    result = run_coverage(cfg, out, stages=stages, progress=progress)
+    for b in bars.values():
+        b.close()
+    if "evaluate" in stages:
+        from bayesgrasp.viz.coverage import plot_coverage_panels
+
+        ev = result.evaluation
+        panels = [{"title": f"pairs {name} (n = {ev['coverage'][name]['n'].get('nre', 0)})",
+                   "curves": ev["coverage"][name]["curves"], "band": ev["coverage"][name].get("band")}
+                  for name in ("all", "S=1", "S=0")]
+        plot_coverage_panels(ev["levels"], panels, out / "coverage.png")
+        print()
+        print((out / "report.md").read_text())
+        print(f"this run {time.perf_counter() - t0:.0f} s wall")
+        print(f"wrote {out / 'report.md'}, {out / 'results.json'} and {out / 'coverage.png'}")
     return 0

@@ -11,7 +11,10 @@ from bayesgrasp.inference.calibration import (
     expected_calibration_error,
 )
 from bayesgrasp.inference.diagnostics import (
+    coverage_band,
     coverage_curve,
+    coverage_from_ranks,
+    grid_hpd_ranks,
     effective_sample_size,
     expected_coverage,
     hpd_ranks,
@@ -33,7 +36,10 @@ __all__ = [
     "TemperatureCalibrator",
     "best_of_prior",
     "calibrator_from_dict",
+    "coverage_band",
     "coverage_curve",
+    "coverage_from_ranks",
+    "grid_hpd_ranks",
     "effective_sample_size",
     "expected_calibration_error",
     "expected_coverage",

@@ -8,15 +8,21 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import math
+
 import torch
 
 from bayesgrasp._checks import check_finite, check_tensor
+from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
     "mmd",
     "hpd_ranks",
     "expected_coverage",
     "coverage_curve",
+    "grid_hpd_ranks",
+    "coverage_from_ranks",
+    "coverage_band",
     "effective_sample_size",
 ]
 
@@ -218,6 +224,101 @@ def coverage_curve(
     # The region of level 1 is the whole space: it always covers.
     cov[-1] = 1.0
     return lv, cov
+
+
+def grid_hpd_ranks(
+    log_mass: torch.Tensor,
+    posterior: torch.Tensor,
+    cell: torch.Tensor,
+    generator: SeedLike,
+) -> torch.Tensor:
+    """HPD rank of the true cell under a posterior on a finite grid, exactly.
+
+    The discrete counterpart of :func:`hpd_ranks`, with no sampling error: for
+    pair i, with m the normalised masses of posterior ``posterior[i]`` and c
+    its true cell ``cell[i]``,
+
+        r_i = sum_{j : m_j > m_c} m_j + u_i sum_{j : m_j = m_c} m_j,
+
+    u_i ~ U(0, 1) from ``generator``.  The randomised tie term (a randomised
+    probability integral transform) makes r exactly U(0, 1) when the true cells
+    are drawn from the same posterior, so a calibrated grid posterior gives the
+    diagonal even with ties (flat regions, such as cells that never succeed)
+    and with coarse cells; without it a discrete rank is conservative by up to
+    one cell's mass.  Cells all have the same volume (a regular grid), so mass
+    order is density order.
+
+    Args:
+        log_mass: (P, G) unnormalised log masses of P posteriors over G cells
+            (-inf allowed: zero mass; each row needs one finite entry).
+        posterior: (N,) int index in [0, P) of the posterior each pair is scored under.
+        cell: (N,) int index in [0, G) of each pair's true cell.
+        generator: seed or torch.Generator for the tie-breaking draws.
+
+    Returns:
+        (N,) float64 ranks in [0, 1]; the true cell lies in the level-alpha HPD
+        region iff r_i < alpha.
+    """
+    log_mass = check_tensor(log_mass, "log_mass")
+    if log_mass.dim() != 2 or log_mass.shape[1] < 1:
+        raise ValueError(f"log_mass must have shape (P, G) with G >= 1, got {tuple(log_mass.shape)}")
+    if bool(torch.isnan(log_mass).any()) or bool((log_mass == math.inf).any()):
+        raise ValueError("log_mass must not hold NaN or +inf")
+    p_count, g_count = log_mass.shape
+    for name, idx, hi in (("posterior", posterior, p_count), ("cell", cell, g_count)):
+        if not isinstance(idx, torch.Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(idx).__name__}")
+        if idx.dim() != 1 or idx.is_floating_point() or idx.dtype == torch.bool:
+            raise ValueError(f"{name} must be a 1-D integer tensor, got {idx.dtype} {tuple(idx.shape)}")
+        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= hi):
+            raise ValueError(f"{name} indices must lie in [0, {hi}), got [{int(idx.min())}, {int(idx.max())}]")
+    if posterior.shape != cell.shape:
+        raise ValueError(f"posterior and cell must have the same shape, got {tuple(posterior.shape)} "
+                         f"and {tuple(cell.shape)}")
+    lm = log_mass.detach().to(torch.float64)
+    if not bool(torch.isfinite(lm).any(1).all()):
+        raise ValueError("every posterior row of log_mass needs at least one finite entry")
+    m = torch.softmax(lm, dim=1)  # (P, G)
+    above = torch.empty_like(m)
+    tie = torch.empty_like(m)
+    for p in range(p_count):
+        # Group equal log masses (exact ties, -inf included), then the mass
+        # strictly above a group is the sum over the groups sorted before it.
+        values, inverse = torch.unique(lm[p], return_inverse=True)  # ascending
+        group_mass = torch.zeros(values.numel(), dtype=torch.float64).index_add_(0, inverse, m[p])
+        strictly_above = group_mass.flip(0).cumsum(0).flip(0) - group_mass
+        above[p] = strictly_above[inverse]
+        tie[p] = group_mass[inverse]
+    u = torch.rand(cell.shape, generator=torch_generator(generator), dtype=torch.float64)
+    r = above[posterior, cell] + u * tie[posterior, cell]
+    return r.clamp(0.0, 1.0)
+
+
+def coverage_from_ranks(ranks: torch.Tensor, levels: Sequence[float] | torch.Tensor) -> torch.Tensor:
+    """Empirical expected coverage (1/N) #{i : r_i < alpha} per level: ranks (N,), levels (L,) -> (L,) float64."""
+    ranks = check_tensor(ranks, "ranks")
+    if ranks.dim() != 1 or ranks.numel() < 1:
+        raise ValueError(f"ranks must have shape (N,) with N >= 1, got {tuple(ranks.shape)}")
+    lv = _check_levels(levels)
+    r = ranks.detach().to(torch.float64)
+    return (r.unsqueeze(0) < lv.unsqueeze(1)).to(torch.float64).mean(1)
+
+
+def coverage_band(levels: Sequence[float] | torch.Tensor, n: int, z: float = 1.96
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Monte Carlo band of a calibrated posterior's empirical coverage from n independent pairs.
+
+    Under calibration #{i : r_i < alpha} ~ Binomial(n, alpha); the band is
+    alpha +- z sqrt(alpha (1 - alpha) / n), clipped to [0, 1] (z = 1.96: 95 %,
+    pointwise).  levels (L,) -> (low (L,), high (L,)) float64.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be an int >= 1, got {n!r}")
+    if not (math.isfinite(z) and z > 0):
+        raise ValueError(f"z must be finite and > 0, got {z!r}")
+    lv = _check_levels(levels)
+    half = z * torch.sqrt(lv * (1.0 - lv) / n)
+    return (lv - half).clamp(0.0, 1.0), (lv + half).clamp(0.0, 1.0)
 
 
 # --------------------------------------------------------------------------- ESS
