@@ -26,7 +26,8 @@ def test_tiny_budget_end_to_end_and_resumed(tmp_path, capsys):
     printed = capsys.readouterr().out
     report = (out / "report.md").read_text()
     assert report in printed and "| nre |" in report and "| bnre |" in report
-    assert (out / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for png in ("coverage.png", "posterior_xy.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     res = json.loads((out / "results.json").read_text())
     ev = res["evaluation"]
     assert ev["n_pairs"] + ev["n_invalid"] == 16 and len(ev["levels"]) == 21

@@ -183,8 +183,17 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
                    "curves": ev["coverage"][name]["curves"], "band": ev["coverage"][name].get("band")}
                   for name in ("all", "S=1", "S=0")]
         plot_coverage_panels(ev["levels"], panels, out / "coverage.png")
+        import numpy as np
+
+        from bayesgrasp.viz.coverage import plot_grid_marginals
+
+        grid = cfg.grid
+        maps = {"brute force": np.asarray(ev["truth"][1]).reshape(grid).sum(2)}
+        maps.update({name: np.asarray(m[1]).reshape(grid).sum(2) for name, m in ev["learned"].items()})
+        plot_grid_marginals(maps, (cfg.low[0], cfg.high[0], cfg.low[1], cfg.high[1]), out / "posterior_xy.png",
+                            suptitle="p(x, y | S = 1), summed over yaw")
         print()
         print((out / "report.md").read_text())
         print(f"this run {time.perf_counter() - t0:.0f} s wall")
-        print(f"wrote {out / 'report.md'}, {out / 'results.json'} and {out / 'coverage.png'}")
+        print(f"wrote {out / 'report.md'}, {out / 'results.json'}, {out / 'coverage.png'} and {out / 'posterior_xy.png'}")
     return 0

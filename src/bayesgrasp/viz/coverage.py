@@ -76,3 +76,43 @@ def plot_coverage_panels(levels: Sequence[float], panels: Sequence[dict], path: 
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def plot_grid_marginals(maps: dict, extent: Sequence[float], path: str | Path, *, xlabel: str = "x (m)",
+                        ylabel: str = "y (m)", suptitle: str = "") -> Path:
+    """Heat maps side by side, one per named 2-D marginal, on one colour scale.
+
+    Args:
+        maps: name -> (nx, ny) array of masses (first axis along x).
+        extent: (x_min, x_max, y_min, y_max) of the grid.
+        path: the PNG to write.
+
+    Returns:
+        The path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if not maps:
+        raise ValueError("maps must hold at least one map")
+    arrays = {k: np.asarray(v, dtype=float) for k, v in maps.items()}
+    vmax = max(float(a.max()) for a in arrays.values())
+    fig, axes = plt.subplots(1, len(arrays), figsize=(2.6 * len(arrays) + 0.8, 3.6), dpi=120, squeeze=False)
+    im = None
+    for ax, (name, a) in zip(axes[0], arrays.items()):
+        im = ax.imshow(a.T, origin="lower", extent=tuple(extent), vmin=0.0, vmax=vmax, cmap="viridis",
+                       aspect="equal", interpolation="nearest")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0][0].set_ylabel(ylabel, fontsize=8)
+    fig.colorbar(im, ax=list(axes[0]), shrink=0.8, label="mass per cell")
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=9)
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
