@@ -62,6 +62,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--repeats", type=int, default=None, help="override the simulations per grid cell")
     v.add_argument("--n-train", type=int, default=None, help="override the training simulations")
     v.add_argument("--epochs", type=int, default=None, help="override the training epochs")
+    v.add_argument("--hidden", default=None, metavar="W,W,...",
+                   help="override the ratio MLP's hidden widths (default 64,64,64)")
+    v.add_argument("--train-seeds", type=int, default=None,
+                   help="training replicates per loss on the same simulations (default 1); may grow in a kept folder")
     v.add_argument("--stages", default="fidelity,grid,train,evaluate",
                    help="comma-separated stages (default all: fidelity,grid,train,evaluate)")
     v.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
@@ -150,17 +154,26 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
     if bad or not stages:
         raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
     overrides: dict = {"seed": args.seed}
-    for opt, key in (("repeats", "repeats"), ("n_train", "n_train"), ("epochs", "epochs")):
+    for opt, key in (("repeats", "repeats"), ("n_train", "n_train"), ("epochs", "epochs"),
+                     ("train_seeds", "train_seeds")):
         value = getattr(args, opt)
         if value is not None:
             if value < 1:
                 raise ValueError(f"--{opt.replace('_', '-')} must be >= 1, got {value}")
             overrides[key] = value
+    if args.hidden is not None:
+        try:
+            hidden = tuple(int(w) for w in args.hidden.split(","))
+        except ValueError:
+            hidden = ()
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"--hidden must be comma-separated widths >= 1, got {args.hidden!r}")
+        overrides["hidden"] = hidden
     cfg = budget_config(args.budget, **overrides)
     torch.set_num_threads(args.threads)
     print(f"study coverage, budget {cfg.budget}: {cfg.object_name} at {cfg.center}, grid {'x'.join(map(str, cfg.grid))} "
           f"cells x {cfg.repeats} repeats ({cfg.n_grid_rows} lift tests), {cfg.n_train} training simulations, "
-          f"{cfg.epochs} epochs, BNRE lambda {cfg.lmbda:g}; {'fast' if cfg.fast_lift else 'full'} lift test; "
+          f"{cfg.epochs} epochs, MLP {cfg.hidden}, BNRE lambda {cfg.lmbda:g}; {'fast' if cfg.fast_lift else 'full'} lift test; "
           f"seed {cfg.seed}; out {out}")
     bars: dict[str, tqdm] = {}
 
@@ -179,8 +192,10 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
         from bayesgrasp.viz.coverage import plot_coverage_panels
 
         ev = result.evaluation
+        # Replicate 0 of each loss; the others are in the report's tables.
         panels = [{"title": f"pairs {name} (n = {ev['coverage'][name]['n'].get('nre', 0)})",
-                   "curves": ev["coverage"][name]["curves"], "band": ev["coverage"][name].get("band")}
+                   "curves": {k: c for k, c in ev["coverage"][name]["curves"].items() if "_r" not in k},
+                   "band": ev["coverage"][name].get("band")}
                   for name in ("all", "S=1", "S=0")]
         plot_coverage_panels(ev["levels"], panels, out / "coverage.png")
         import numpy as np
@@ -189,7 +204,7 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
 
         grid = cfg.grid
         maps = {"brute force": np.asarray(ev["truth"][1]).reshape(grid).sum(2)}
-        maps.update({name: np.asarray(m[1]).reshape(grid).sum(2) for name, m in ev["learned"].items()})
+        maps.update({name: np.asarray(m[1]).reshape(grid).sum(2) for name, m in ev["learned"].items() if "_r" not in name})
         plot_grid_marginals(maps, (cfg.low[0], cfg.high[0], cfg.low[1], cfg.high[1]), out / "posterior_xy.png",
                             suptitle="p(x, y | S = 1), summed over yaw")
         print()

@@ -99,6 +99,10 @@ class CoverageConfig:
         lmbda: balancing weight of the BNRE loss.
         fast_lift: use :data:`~bayesgrasp.sim.lift.FAST_LIFT` (its agreement is the ``fidelity`` stage).
         n_fidelity: prior grasps simulated with both lift tests.
+        train_seeds: training replicates per loss on the same simulations; replicate k
+            seeds the network and the batch order with ``seed + k`` (replicate 0 is
+            named ``nre`` / ``bnre``, the others ``nre_r<k>`` / ``bnre_r<k>``).  It may
+            grow in a kept folder: more replicates add to the ones trained.
         chunk: rows per stored chunk (the unit of resumption).
         seed: master seed.
     """
@@ -119,11 +123,12 @@ class CoverageConfig:
     lmbda: float = 100.0
     fast_lift: bool = True
     n_fidelity: int = 300
+    train_seeds: int = 1
     chunk: int = 1000
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("repeats", "n_train", "epochs", "batch_size", "chunk"):
+        for name in ("repeats", "n_train", "epochs", "batch_size", "chunk", "train_seeds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
@@ -174,7 +179,7 @@ class CoverageConfig:
 
 
 def budget_config(budget: str, **overrides: Any) -> CoverageConfig:
-    """The preset ``budget``: ``reduced`` (the study: about 15 CPU-minutes) or ``tiny`` (seconds; meaningless numbers)."""
+    """The preset ``budget``: ``reduced`` (the study: about 12 CPU-minutes) or ``tiny`` (seconds; meaningless numbers)."""
     if budget == "reduced":
         cfg = CoverageConfig()
     elif budget == "tiny":
@@ -437,10 +442,10 @@ def brute_force_posterior(cell: np.ndarray, label: np.ndarray, n_cells: int) -> 
     return post, p
 
 
-def _estimator(config: CoverageConfig) -> Any:
+def _estimator(config: CoverageConfig, seed: int) -> Any:
     from bayesgrasp.nre.estimators import RatioEstimator
 
-    return RatioEstimator(4, 1, hidden=config.hidden, seed=config.seed)
+    return RatioEstimator(4, 1, hidden=config.hidden, seed=seed)
 
 
 def learned_log_mass(estimator: Any, config: CoverageConfig, sub: int = 2) -> torch.Tensor:
@@ -460,7 +465,7 @@ def learned_log_mass(estimator: Any, config: CoverageConfig, sub: int = 2) -> to
     return torch.stack(out)
 
 
-def _train(config: CoverageConfig, out: Path, rows: dict[str, np.ndarray], loss_name: str,
+def _train(config: CoverageConfig, out: Path, rows: dict[str, np.ndarray], loss_name: str, replicate: int,
            progress: Progress | None) -> tuple[Any, dict[str, Any]]:
     from torch.utils.data import DataLoader, TensorDataset
 
@@ -474,15 +479,16 @@ def _train(config: CoverageConfig, out: Path, rows: dict[str, np.ndarray], loss_
     train = TensorDataset(theta[n_val:], s[n_val:])
     val = TensorDataset(theta[:n_val], s[:n_val])
     loader = DataLoader(train, batch_size=config.batch_size, shuffle=True, drop_last=True,
-                        generator=torch.Generator().manual_seed(config.seed))
+                        generator=torch.Generator().manual_seed(config.seed + replicate))
     # One validation batch: its rolled negatives pair rows across the whole set.
     val_loader = DataLoader(val, batch_size=len(val), generator=torch.Generator().manual_seed(config.seed))
-    est = _estimator(config)
+    est = _estimator(config, config.seed + replicate)
     loss = NRELoss(est) if loss_name == "nre" else BNRELoss(est, lmbda=config.lmbda)
     t0, c0 = time.perf_counter(), time.process_time()
-    stage = f"train {loss_name}"
+    name = loss_name if replicate == 0 else f"{loss_name}_r{replicate}"
+    stage = f"train {name}"
     history = fit(loss, loader, val_loader, epochs=config.epochs, lr=config.lr,
-                  checkpoint_path=Path(out) / "train" / loss_name, resume=True,
+                  checkpoint_path=Path(out) / "train" / name, resume=True,
                   progress=None if progress is None else (lambda e, tr, va: progress(stage, 1, config.epochs)))
     est.eval()
     info = {"best_epoch": history.best_epoch, "best_val_loss": history.best_loss, "epochs": len(history.train_loss),
@@ -604,11 +610,10 @@ def _check_folder(config: CoverageConfig, out: Path) -> None:
     f = out / "config.json"
     if f.exists():
         kept = CoverageConfig.from_dict(json.loads(f.read_text()))
-        if kept != config:
+        if replace(kept, train_seeds=config.train_seeds) != config:
             diff = sorted(k for k, v in config.to_dict().items() if kept.to_dict().get(k) != v)
             raise ValueError(f"{out} holds a study with other settings ({', '.join(diff)}): use another --out")
-    else:
-        f.write_text(json.dumps(config.to_dict(), indent=2))
+    f.write_text(json.dumps(config.to_dict(), indent=2))
 
 
 def run_coverage(config: CoverageConfig, out: str | os.PathLike[str], stages: Sequence[str] = STAGES,
@@ -651,8 +656,10 @@ def _run(config: CoverageConfig, out: Path, stages: Sequence[str], progress: Pro
     if "train" in stages or "evaluate" in stages:
         rows = simulate_stage(config, out, "train", config.n_train, progress)
         result.simulation["train"] = _sim_cost(rows)
-        for name in ("nre", "bnre"):
-            estimators[name], result.training[name] = _train(config, out, rows, name, progress)
+        for k in range(config.train_seeds):
+            for loss_name in ("nre", "bnre"):
+                name = loss_name if k == 0 else f"{loss_name}_r{k}"
+                estimators[name], result.training[name] = _train(config, out, rows, loss_name, k, progress)
     if "evaluate" in stages:
         result.evaluation = evaluate(config, grid_rows, estimators)
         (out / "results.json").write_text(json.dumps(asdict(result), indent=1))
@@ -700,7 +707,7 @@ def report_markdown(result: CoverageResult) -> str:
                      f"of the simulated ones); successes {f['success_fast']} fast, {f['success_full']} full")
     sim_s = sum(v["sim_s"] for v in result.simulation.values())
     train_s = sum(v["cpu_s"] for v in result.training.values())
-    lines.append(f"cost: simulation {sim_s / 60:.1f} CPU-min (" + ", ".join(
+    lines.append(f"cost: lift tests {sim_s / 60:.1f} min of their own wall time (" + ", ".join(
         f"{k} {v['rows']} rows {v['sim_s'] / 60:.1f}" for k, v in result.simulation.items())
         + f"), training {train_s / 60:.1f} CPU-min")
     for name, t in result.training.items():
