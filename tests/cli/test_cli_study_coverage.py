@@ -16,6 +16,10 @@ def test_bad_options_are_one_error_line(tmp_path, capsys):
     assert "is an existing file" in capsys.readouterr().err
     assert main(["study", "coverage", "--out", str(tmp_path / "s"), "--repeats", "0"]) == 2
     assert "--repeats" in capsys.readouterr().err
+    assert main(["study", "coverage", "--out", str(tmp_path / "s"), "--hidden", "64,x"]) == 2
+    assert "--hidden" in capsys.readouterr().err
+    assert main(["study", "coverage", "--out", str(tmp_path / "s"), "--train-seeds", "0"]) == 2
+    assert "--train-seeds" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
 
 
@@ -43,3 +47,11 @@ def test_tiny_budget_end_to_end_and_resumed(tmp_path, capsys):
     assert [p.stat().st_mtime_ns for p in chunks] == stamps
     again = json.loads((out / "results.json").read_text())
     assert again["evaluation"]["coverage"] == ev["coverage"] and again["evaluation"]["tv"] == ev["tv"]
+    # More training seeds in the kept folder: replicate 0 is kept, one more per loss is trained.
+    assert main(["study", "coverage", "--out", str(out), "--budget", "tiny", "--train-seeds", "2"]) == 0
+    grown = json.loads((out / "results.json").read_text())["evaluation"]
+    assert set(grown["coverage"]["all"]["curves"]) == {"nre", "bnre", "nre_r1", "bnre_r1"}
+    assert grown["coverage"]["all"]["curves"]["nre"] == ev["coverage"]["all"]["curves"]["nre"]
+    # Other simulation settings are refused.
+    assert main(["study", "coverage", "--out", str(out), "--budget", "tiny", "--repeats", "3"]) == 2
+    assert "other settings (repeats)" in capsys.readouterr().err

@@ -611,7 +611,7 @@ def _check_folder(config: CoverageConfig, out: Path) -> None:
     if f.exists():
         kept = CoverageConfig.from_dict(json.loads(f.read_text()))
         if replace(kept, train_seeds=config.train_seeds) != config:
-            diff = sorted(k for k, v in config.to_dict().items() if kept.to_dict().get(k) != v)
+            diff = sorted(k for k, v in config.to_dict().items() if kept.to_dict().get(k) != v and k != "train_seeds")
             raise ValueError(f"{out} holds a study with other settings ({', '.join(diff)}): use another --out")
     f.write_text(json.dumps(config.to_dict(), indent=2))
 
