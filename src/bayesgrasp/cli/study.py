@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
     v.add_argument("--budget", choices=("tiny", "reduced"), default="reduced",
                    help="reduced (default: 16 x 24 x 12 cells x 6 repeats and 20,000 training simulations, about "
-                   "20 CPU-minutes) or tiny (seconds; a smoke test whose numbers mean nothing)")
+                   "12 CPU-minutes, 21 min wall on a shared core) or tiny (seconds; a smoke test whose numbers mean nothing)")
     v.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     v.add_argument("--repeats", type=int, default=None, help="override the simulations per grid cell")
     v.add_argument("--n-train", type=int, default=None, help="override the training simulations")
