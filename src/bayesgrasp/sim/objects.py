@@ -977,10 +977,18 @@ def standard_set(name: str) -> ObjectSet:
     return ObjectSet.from_folder(folder, scale=STANDARD_SETS[name][1], name=name)
 
 
+def _household_procedural() -> ObjectSet:
+    from bayesgrasp.sim.procedural_objects import household_procedural
+
+    return household_procedural()
+
+
 def get_object_set(spec: str | os.PathLike[str]) -> ObjectSet:
-    """Resolve a name (``random_urdfs_train``, ``random_urdfs_test``, ``blocks``, a standard set of
-    :data:`STANDARD_SETS` such as ``vgn_packed_test``) or a folder."""
-    named = {"random_urdfs_train": random_urdfs_train, "random_urdfs_test": random_urdfs_test, "blocks": blocks}
+    """Resolve a name (``random_urdfs_train``, ``random_urdfs_test``, ``blocks``, ``household_procedural``
+    (:mod:`bayesgrasp.sim.procedural_objects`: 40 procedural household objects of seed 0, written to the
+    cache), a standard set of :data:`STANDARD_SETS` such as ``vgn_packed_test``) or a folder."""
+    named = {"random_urdfs_train": random_urdfs_train, "random_urdfs_test": random_urdfs_test, "blocks": blocks,
+             "household_procedural": _household_procedural}
     if isinstance(spec, str) and spec in named:
         return named[spec]()
     if isinstance(spec, str) and spec in STANDARD_SETS:
