@@ -138,8 +138,20 @@ def test_registered_name_resolves(monkeypatch, tmp_path):
         obj.get_object_set("no_such_set")
 
 
+def test_objects_command_names_the_family_when_a_name_is_unknown(capsys):
+    from bayesgrasp.cli import main
+
+    assert main(["objects", "no_such_set"]) == 2
+    assert "household_procedural" in capsys.readouterr().err
+
+
 @pytest.mark.slow
-def test_the_whole_registered_family_rests_on_the_table():
+def test_the_whole_registered_family_rests_on_the_table_and_fits_the_hand(capsys):
+    from bayesgrasp.cli import main
+
     objects = obj.get_object_set("household_procedural")  # the user cache: decomposed once (minutes)
     assert objects.name == "household_procedural" and len(objects) == po.DEFAULT_COUNT
     _rests_on_table(objects)
+    assert main(["objects", "household_procedural"]) == 0
+    text = capsys.readouterr().out
+    assert "household_procedural: 40 objects" in text and "too wide" not in text

@@ -23,9 +23,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="load a folder of meshes / URDFs and report sizes, masses, convex parts; render the set",
         description="Load a folder of objects (URDF, OBJ, STL, PLY, GLB / GLTF; units, densities and masses "
         "from an optional objects.json, scales from scales.json) and report each object. "
+        "A set's name works too (bayesgrasp objects household_procedural). "
         "Example: bayesgrasp objects my_meshes --out runs/my_meshes",
     )
-    p.add_argument("folder", type=Path, help="folder of objects")
+    p.add_argument("folder", type=Path,
+                   help="folder of objects, or an object set's name (e.g. household_procedural, random_urdfs_test)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for objects.png (a grid of renders) and objects.json (the report)")
     p.add_argument("--columns", type=int, default=4, help="tiles per row in objects.png (default 4)")
@@ -110,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
     out = output_dir(args.out) if args.out is not None else None
     if args.columns < 1:
         raise ValueError(f"--columns must be >= 1, got {args.columns}")
-    from bayesgrasp.sim.objects import ObjectSet, inspect_objects
+    from bayesgrasp.sim.objects import ObjectSet, get_object_set, inspect_objects
 
-    objects = ObjectSet.from_folder(args.folder)
+    objects = ObjectSet.from_folder(args.folder) if args.folder.is_dir() else get_object_set(str(args.folder))
     reports = inspect_objects(objects)
     print(f"{objects.name}: {len(objects)} objects from {args.folder}")
     print(_table(reports))
