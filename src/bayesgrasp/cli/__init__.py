@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from bayesgrasp import __version__
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "train_occupancy", "train_grasp", "snre", "benchmark", "demo", "objects",
+SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "train_occupancy", "train_grasp", "train_amortised", "snre", "benchmark", "demo", "objects",
                                 "study")
 
 

@@ -58,6 +58,7 @@ from bayesgrasp.inference.map import MAPResult, find_map
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.perception.pointcloud import TABLE_HEIGHT, validate_cloud
 from bayesgrasp.perception.table import detect_objects
+from bayesgrasp.planning.amortised import AmortisedHead
 from bayesgrasp.planning.grasp import Grasp
 from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.posterior import (
@@ -73,6 +74,7 @@ __all__ = [
     "check_point_cloud",
     "grasp_pose_workspace",
     "plan",
+    "plan_amortised",
     "plan_posterior",
     "prior_exhausted",
 ]
@@ -231,6 +233,38 @@ class _SupportOnly:
         return self.prior.sample(sample_shape, generator=generator)
 
 
+def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: SuccessRateEstimate, n_alternatives: int,
+                   min_separation: tuple[float, float]) -> list[Grasp]:
+    """The distinct ranked optimiser results as :class:`Grasp` objects (world frame, scores, probabilities)."""
+    keep = _distinct(result.points, posterior.dof, *min_separation)[:n_alternatives]
+    pts = result.points[keep]
+    with torch.no_grad():
+        log_r = posterior.log_ratio(pts, 1.0)
+        log_p = posterior.log_prior(pts)
+    p_succ = posterior.success_probability(pts, success.success_rate) if math.isfinite(success.success_rate) \
+        else torch.full((len(keep),), float("nan"))
+    members = posterior.member_success_probabilities(pts, success.success_rate) \
+        if math.isfinite(success.success_rate) else None
+    spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
+    T_ws = grasp_pose_workspace(pts).numpy()
+    values = [float(result.values[idx]) for idx in keep]
+    best = max((v for v in values if math.isfinite(v)), default=math.nan)
+    grasps = []
+    for i, log_posterior in enumerate(values):
+        grasps.append(Grasp(
+            T_world_grasp=posterior.T_world_workspace @ T_ws[i],
+            width=posterior.max_opening,
+            score=min(1.0, math.exp(log_posterior - best)) if math.isfinite(log_posterior) else 0.0,
+            success_probability=float(p_succ[i]),
+            success_probability_spread=float(spread[i]),
+            h=pts[i].clone(),
+            log_posterior=log_posterior,
+            log_ratio=float(log_r[i]),
+            log_prior=float(log_p[i]),
+        ))
+    return grasps
+
+
 def plan_posterior(
     posterior: GraspPosterior,
     *,
@@ -335,32 +369,7 @@ def plan_posterior(
         else find_map(post, init, method="cg", steps=steps)
     timing["optimise"] = time.perf_counter() - t
 
-    keep = _distinct(result.points, posterior.dof, *min_separation)[:n_alternatives]
-    pts = result.points[keep]
-    with torch.no_grad():
-        log_r = posterior.log_ratio(pts, 1.0)
-        log_p = posterior.log_prior(pts)
-    p_succ = posterior.success_probability(pts, success.success_rate) if math.isfinite(success.success_rate) \
-        else torch.full((len(keep),), float("nan"))
-    members = posterior.member_success_probabilities(pts, success.success_rate) \
-        if math.isfinite(success.success_rate) else None
-    spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
-    T_ws = grasp_pose_workspace(pts).numpy()
-    values = [float(result.values[idx]) for idx in keep]
-    best = max((v for v in values if math.isfinite(v)), default=math.nan)
-    grasps = []
-    for i, log_posterior in enumerate(values):
-        grasps.append(Grasp(
-            T_world_grasp=posterior.T_world_workspace @ T_ws[i],
-            width=posterior.max_opening,
-            score=min(1.0, math.exp(log_posterior - best)) if math.isfinite(log_posterior) else 0.0,
-            success_probability=float(p_succ[i]),
-            success_probability_spread=float(spread[i]),
-            h=pts[i].clone(),
-            log_posterior=log_posterior,
-            log_ratio=float(log_r[i]),
-            log_prior=float(log_p[i]),
-        ))
+    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
 
     samples = hmc_result = imh_result = None
     if n_posterior_samples > 0:
@@ -385,6 +394,112 @@ def plan_posterior(
                      imh=imh_result)
 
 
+def plan_amortised(
+    posterior: GraspPosterior,
+    head: AmortisedHead,
+    *,
+    generator: SeedLike,
+    n_cells: int = 32,
+    k: int = 10,
+    steps: int = 5,
+    method: str = "adam",
+    step_sizes: float | Sequence[float] | None = None,
+    n_alternatives: int = 5,
+    min_separation: tuple[float, float] = (0.01, 0.2),
+    n_success_samples: int = 256,
+    extra_timing: dict[str, float] | None = None,
+) -> GraspPlan:
+    """Amortised MAP: the head's ranked proposals, scored by the posterior, optionally refined.
+
+    1. one forward pass of ``head`` on the posterior's feature planes (:attr:`GraspPosterior.planes`,
+       computed when the posterior was assembled): the ``n_cells`` best cells, each as a grasp and
+       its turn by pi about the approach axis (``2 n_cells`` proposals,
+       :meth:`~bayesgrasp.planning.amortised.AmortisedHead.propose`);
+    2. their log posterior in one gradient-free batch; the ``k`` best are kept;
+    3. ``steps`` optimiser steps from those (:func:`~bayesgrasp.inference.map.find_map`, the full
+       planner's Riemannian Adam; 0: none), every start keeping the best point it has seen;
+    4. ranked, distinct grasps as in :func:`plan_posterior`.
+
+    The head must have been distilled from the model of ``posterior`` (:func:`plan` checks this;
+    here the caller is responsible). ``GraspPlan.prior_values`` holds the proposals' log posterior
+    (no prior draws are used for initialisation).
+
+    Args:
+        posterior: the grasp posterior of one observation, built by
+            :meth:`GraspPosterior.from_model` (it carries the planes).
+        head: the amortised head.
+        generator: the only randomness (the prior draws for p(S = 1 | obs)).
+        n_cells, k, steps: cells proposed, starts kept, optimiser steps.
+        method, step_sizes: of :func:`~bayesgrasp.inference.map.find_map` (``"adam"`` or ``"gd"``).
+        n_alternatives, min_separation: as in :func:`plan_posterior`.
+        n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
+            estimate (success probabilities are then NaN; an unlabelled model's given rate is used
+            without draws either way).
+
+    Raises:
+        TypeError: not a GraspPosterior / AmortisedHead, or a posterior without planes.
+        ValueError: bad sizes, or a head of another DoF.
+    """
+    if not isinstance(posterior, GraspPosterior):
+        raise TypeError(f"posterior must be a GraspPosterior, got {type(posterior).__name__}")
+    if not isinstance(head, AmortisedHead):
+        raise TypeError(f"head must be an AmortisedHead, got {type(head).__name__}")
+    if posterior.planes is None:
+        raise TypeError("plan_amortised needs a posterior built by GraspPosterior.from_model (it carries the planes)")
+    if head.dof != posterior.dof:
+        raise ValueError(f"the head is {head.dof}-DoF, the posterior {posterior.dof}-DoF")
+    for name, value, low in (("n_cells", n_cells, 1), ("k", k, 1), ("steps", steps, 0),
+                             ("n_alternatives", n_alternatives, 1), ("n_success_samples", n_success_samples, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    if n_cells > head.n_cells:
+        raise ValueError(f"n_cells ({n_cells}) must not exceed the head's {head.n_cells} cells")
+    if k > 2 * n_cells:
+        raise ValueError(f"k ({k}) must not exceed the 2 n_cells = {2 * n_cells} proposals")
+    if n_success_samples == 1:
+        raise ValueError("n_success_samples must be 0 or >= 2")
+    if method not in ("adam", "gd"):
+        raise ValueError(f"method must be 'adam' or 'gd', got {method!r}")
+    t_total = time.perf_counter()
+    timing: dict[str, float] = dict(extra_timing or {})
+    g = torch_generator(generator)
+    post = posterior.posterior
+
+    t = time.perf_counter()
+    from bayesgrasp.nre.grasp_estimators import planes_to_tensor
+
+    proposals, _ = head.propose(planes_to_tensor(posterior.planes), n_cells)
+    timing["head"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    with torch.no_grad():
+        values = posterior.log_prob(proposals).to(torch.float64)
+    if not bool(torch.isfinite(values).any()):
+        raise EmptyObservationError("nothing to grasp: every proposal of the amortised head has zero posterior density",
+                                    reason="no_occupancy")
+    init = proposals[torch.topk(values, k).indices]
+    timing["init"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if n_success_samples == 0 or not posterior.labelled:
+        rate = float(posterior.success_rate) if posterior.success_rate is not None else float("nan")
+        success = SuccessRateEstimate(rate, float("nan"), float("nan"), 0)
+    else:
+        try:
+            success = posterior.estimate_success_rate(n_success_samples, generator=g)
+        except PriorExhaustedError as err:
+            raise prior_exhausted(err) from err
+    timing["success_rate"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes)
+    timing["optimise"] = time.perf_counter() - t
+
+    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
+    timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
+    return GraspPlan(grasps, result, values, success, None, None, timing, posterior.dof, posterior)
+
+
 def plan(
     observation: Observation | np.ndarray | torch.Tensor,
     model: GraspModel,
@@ -394,6 +509,7 @@ def plan(
     arm: Any = None,
     max_replans: int = 3,
     min_probability: float | None = None,
+    amortised: AmortisedHead | None = None,
     **options: Any,
 ) -> GraspPlan:
     """Plan grasps for one observation with a trained :class:`GraspModel`.
@@ -427,8 +543,13 @@ def plan(
             carries a calibrator) is below it are dropped before any motion is planned;
             ``grasps == []`` then means "no grasp worth trying" (the plan is still returned,
             with its ``success_rate``, so the caller can report how low the odds were).
+        amortised: None (default: the full MAP planner, :func:`plan_posterior`) or an
+            :class:`~bayesgrasp.planning.amortised.AmortisedHead` distilled from ``model``
+            (e.g. ``bayesgrasp.models.load_amortised_head("amortised6_r1")``): amortised MAP,
+            :func:`plan_amortised` (its options: ``n_cells``, ``k``, ``steps``, ...); a head of
+            another model is refused (:class:`~bayesgrasp.planning.amortised.AmortisedModelMismatchError`).
         **options: see :func:`plan_posterior` (n_prior, k, steps, method,
-            n_alternatives, n_posterior_samples, ...).
+            n_alternatives, n_posterior_samples, ...), or :func:`plan_amortised` with ``amortised``.
 
     Returns:
         :class:`GraspPlan` with ranked grasps (world frame) and timings (with ``arm``, also
@@ -438,6 +559,7 @@ def plan(
         EmptyObservationError: nothing to grasp (``err.reason``: ``"nothing_to_grasp"``,
             ``"no_points"``, ``"no_occupancy"``); catch it to report the empty case.
         TypeError, ValueError: a malformed observation or point cloud.
+        AmortisedModelMismatchError: ``amortised`` was distilled from another model (a ValueError).
     """
     from bayesgrasp.planning.multifinger import MultiFingerModel, plan_multifinger
 
@@ -458,11 +580,17 @@ def plan(
             isinstance(min_probability, (int, float)) and not isinstance(min_probability, bool)
             and 0.0 <= float(min_probability) <= 1.0):
         raise ValueError(f"min_probability must be None or a probability in [0, 1], got {min_probability!r}")
+    if amortised is not None:
+        if not isinstance(amortised, AmortisedHead):
+            raise TypeError(f"amortised must be an AmortisedHead or None, got {type(amortised).__name__}")
+        amortised.check_model(model)
     g = torch_generator(generator)
     t = time.perf_counter()
     cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))
     posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler)
-    result = plan_posterior(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)
+    planner = plan_posterior if amortised is None else (
+        lambda post, **kw: plan_amortised(post, amortised, **kw))
+    result = planner(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)
     if min_probability is not None:
         result = replace(result, grasps=[gr for gr in result.grasps
                                          if gr.success_probability >= float(min_probability)])
