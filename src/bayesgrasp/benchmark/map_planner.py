@@ -39,8 +39,9 @@ import torch
 
 from bayesgrasp.benchmark.planner import Grasp, Observation, PlannerOutput
 from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw
+from bayesgrasp.planning.amortised import AmortisedHead
 from bayesgrasp.planning.observation import EmptyObservationError
-from bayesgrasp.planning.planner import GraspPlan, plan, plan_posterior
+from bayesgrasp.planning.planner import GraspPlan, plan, plan_amortised, plan_posterior
 from bayesgrasp.planning.posterior import GraspModel
 from bayesgrasp.rng import torch_generator
 
@@ -50,6 +51,9 @@ __all__ = ["MAPPlanner", "planning_observation"]
 #: belongs to the planner, ``objective`` is its own argument, ``extra_timing`` is ``plan``'s).
 _PLAN_OPTIONS = (frozenset(inspect.signature(plan_posterior).parameters) | {"prior_sampler"}) - {
     "posterior", "generator", "objective", "extra_timing"}
+#: The same for the amortised planner (:func:`~bayesgrasp.planning.planner.plan_amortised`).
+_AMORTISED_OPTIONS = (frozenset(inspect.signature(plan_amortised).parameters) | {"prior_sampler"}) - {
+    "posterior", "head", "generator", "extra_timing"}
 
 
 def planning_observation(observation: Observation) -> Observation:
@@ -70,7 +74,11 @@ class MAPPlanner:
             load it once and share it between the per-round planners.
         seed: int >= 0; seeds the planner's ``torch.Generator``.
         objective: ``"posterior"`` (MAP) or ``"ratio"`` (MLE baseline).
-        name: name in the logs (default ``map{dof}`` / ``mle{dof}``).
+        name: name in the logs (default ``map{dof}`` / ``mle{dof}``, ``map{dof}-fast`` with ``amortised``).
+        amortised: None (the full MAP planner) or an
+            :class:`~bayesgrasp.planning.amortised.AmortisedHead` distilled from ``model``: amortised
+            MAP (:func:`~bayesgrasp.planning.planner.plan_amortised`; ``plan_options`` are then its
+            options). A head of another model is refused here, before any round.
         **plan_options: passed to :func:`~bayesgrasp.planning.planner.plan`
             (``prior_sampler``, ``n_prior``, ``k``, ``steps``, ``method``, ``n_alternatives``,
             ``n_success_samples``, ``n_posterior_samples``, ...); default ``plan``'s
@@ -90,22 +98,32 @@ class MAPPlanner:
         seed: int,
         objective: str = "posterior",
         name: str | None = None,
+        amortised: AmortisedHead | None = None,
         **plan_options: Any,
     ) -> None:
         if not isinstance(model, GraspModel):
             raise TypeError(f"model must be a GraspModel, got {type(model).__name__}")
         if objective not in ("posterior", "ratio"):
             raise ValueError(f"objective must be 'posterior' or 'ratio', got {objective!r}")
-        unknown = sorted(set(plan_options) - _PLAN_OPTIONS)
+        if amortised is not None:
+            if not isinstance(amortised, AmortisedHead):
+                raise TypeError(f"amortised must be an AmortisedHead or None, got {type(amortised).__name__}")
+            if objective != "posterior":
+                raise ValueError("an amortised planner plans the MAP (objective 'posterior')")
+            amortised.check_model(model)
+        known = _PLAN_OPTIONS if amortised is None else _AMORTISED_OPTIONS
+        unknown = sorted(set(plan_options) - known)
         if unknown:
-            raise TypeError(f"unknown plan option(s) {unknown}; known: {sorted(_PLAN_OPTIONS)}")
+            raise TypeError(f"unknown plan option(s) {unknown}; known: {sorted(known)}")
         if name is not None and (not isinstance(name, str) or not name):
             raise TypeError(f"name must be a non-empty str or None, got {name!r}")
         self.model = model
         self.dof = int(model.dof)
         self.objective = objective
         self.plan_options = dict(plan_options)
-        self.name = name if name is not None else f"{'map' if objective == 'posterior' else 'mle'}{self.dof}"
+        self.amortised = amortised
+        self.name = name if name is not None else (
+            f"{'map' if objective == 'posterior' else 'mle'}{self.dof}{'' if amortised is None else '-fast'}")
         self.seed = self._check_seed(seed)
         self.generator = torch_generator(self.seed)
         self.last_plan: GraspPlan | None = None
@@ -128,6 +146,8 @@ class MAPPlanner:
             EmptyObservationError: nothing observed above the table.
         """
         obs = planning_observation(observation)
+        if self.amortised is not None:
+            return plan(obs, self.model, generator=self.generator, amortised=self.amortised, **self.plan_options)
         return plan(obs, self.model, generator=self.generator, objective=self.objective, **self.plan_options)
 
     def __call__(self, observation: Observation) -> PlannerOutput:

@@ -22,7 +22,10 @@ if TYPE_CHECKING:
     from bayesgrasp.planning.posterior import GraspModel
 
 #: Planners the CLI knows.
-PLANNERS: tuple[str, ...] = ("vgn", "vgn-random", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6")
+PLANNERS: tuple[str, ...] = ("vgn", "vgn-random", "antipodal", "uniform", "occupancy4", "occupancy6", "map4", "map6",
+                             "map4-fast", "map6-fast")
+#: Planners of a grasp model (``--model``, ``--plan-options``).
+_MAP_PLANNERS: tuple[str, ...] = ("map4", "map6", "map4-fast", "map6-fast")
 #: Planners listed but not runnable in this version (name -> why); none at present.
 UNAVAILABLE: dict[str, str] = {}
 
@@ -55,14 +58,18 @@ def load_grasp_model(dof: int, stem: str | os.PathLike[str] | None = None, *, op
 
 
 def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None,
-                         plan_options: dict[str, Any] | None = None) -> Callable[[int], object]:
+                         plan_options: dict[str, Any] | None = None,
+                         head: str | os.PathLike[str] | None = None) -> Callable[[int], object]:
     """``round_seed -> planner`` for the CLI's planner ``name`` (heavy models are loaded once).
 
     Args:
         name: one of :data:`PLANNERS`.
         model: checkpoint stem of the grasp model for map4 / map6 (default the shipped one).
         plan_options: map4 / map6: keyword options of :func:`bayesgrasp.planning.plan`
-            (e.g. ``{"steps": 25}``, ``{"prior_sampler": "rejection"}``).
+            (e.g. ``{"steps": 25}``, ``{"prior_sampler": "rejection"}``); map4-fast / map6-fast:
+            of :func:`bayesgrasp.planning.planner.plan_amortised` (e.g. ``{"steps": 0}``).
+        head: map4-fast / map6-fast: the amortised head's checkpoint stem or shipped name (default:
+            the shipped head distilled from the grasp model; none shipped for it is an error).
 
     Raises:
         ValueError: unknown planner, one that is not available, or ``model`` with a planner that takes none.
@@ -70,10 +77,29 @@ def make_planner_factory(name: str, model: str | os.PathLike[str] | None = None,
     """
     if name in UNAVAILABLE:
         raise ValueError(UNAVAILABLE[name])
-    if model is not None and name not in ("map4", "map6"):
-        raise ValueError(f"--model only applies to map4 / map6, not --planner {name}")
-    if plan_options and name not in ("map4", "map6"):
-        raise ValueError(f"--plan-options only applies to map4 / map6, not --planner {name}")
+    if model is not None and name not in _MAP_PLANNERS:
+        raise ValueError(f"--model only applies to {' / '.join(_MAP_PLANNERS)}, not --planner {name}")
+    if plan_options and name not in _MAP_PLANNERS:
+        raise ValueError(f"--plan-options only applies to {' / '.join(_MAP_PLANNERS)}, not --planner {name}")
+    if head is not None and not name.endswith("-fast"):
+        raise ValueError(f"--head only applies to map4-fast / map6-fast, not --planner {name}")
+    if name in ("map4-fast", "map6-fast"):
+        from bayesgrasp.benchmark.map_planner import MAPPlanner
+        from bayesgrasp.models import find_amortised_head, load_amortised_head
+        from bayesgrasp.planning.amortised import model_fingerprint
+
+        grasp_model = load_grasp_model(int(name[3]), model)
+        if head is None:
+            fingerprint = model_fingerprint(grasp_model)
+            found = find_amortised_head(fingerprint)
+            if found is None:
+                raise ValueError(f"no shipped amortised head was distilled from this {name[3]}-DoF grasp model "
+                                 f"({model or 'the shipped default'}); pass --head STEM (bayesgrasp train-amortised)")
+            head = found
+        amortised = load_amortised_head(head)
+        options = dict(plan_options or {})
+        MAPPlanner(grasp_model, seed=0, amortised=amortised, **options)  # refuses a mismatched head, unknown options
+        return lambda seed: MAPPlanner(grasp_model, seed=seed, amortised=amortised, **options)
     if name in ("map4", "map6"):
         from bayesgrasp.benchmark.map_planner import MAPPlanner
 
@@ -120,7 +146,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", choices=("packed", "pile"), default="packed", help="scene kind (default packed)")
     p.add_argument("--planner", choices=PLANNERS, required=True,
                    help="vgn (best peak), vgn-random (a random peak >= 0.9, VGN's own rule), antipodal (heuristic), uniform (uniform prior sample, 6-DoF), occupancy4 / "
-                   "occupancy6 (occupancy prior sample), map4 / map6 (MAP of the grasp posterior)")
+                   "occupancy6 (occupancy prior sample), map4 / map6 (MAP of the grasp posterior), map4-fast / "
+                   "map6-fast (amortised MAP: a head distilled from the model's own plans)")
     p.add_argument("--views", choices=("side", "six"), default="side",
                    help="GIGA's single side view (default) or VGN's six views")
     p.add_argument("--noise", choices=("none", "dex"), default="none", help="depth noise (default none)")
@@ -138,6 +165,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan-options", default=None, metavar="JSON",
                    help='map4 / map6: options of bayesgrasp.planning.plan as a JSON object, e.g. \'{"steps": 25}\' '
                         "(default: plan's defaults)")
+    p.add_argument("--head", default=None, metavar="STEM",
+                   help="map4-fast / map6-fast: amortised head checkpoint stem or shipped name (default the shipped "
+                        "head distilled from --model)")
     p.add_argument("--arm", choices=("panda", "ur5"), default=None,
                    help="execute every grasp through this arm (IK, an OMPL path, position control) instead of the "
                         "free-floating hand; failures are split into unreachable / no path / grasp failed in OUT/arm.csv")
@@ -174,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     config = RoundConfig(scene=args.scene, n_objects=args.n_objects, object_set=args.objects,
                          views=args.views, noise=args.noise, image_scale=args.image_scale,
                          **({} if args.arm is None else {"arm": args.arm, "max_replans": args.max_replans}))
-    factory = make_planner_factory(args.planner, args.model, json_object(args.plan_options, "--plan-options"))
+    factory = make_planner_factory(args.planner, args.model, json_object(args.plan_options, "--plan-options"), args.head)
     bar = tqdm(total=len(seeds) * args.rounds, unit="round", disable=args.no_progress, file=sys.stderr,
                desc=f"{args.planner} {config.name}", dynamic_ncols=True)
 

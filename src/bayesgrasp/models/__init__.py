@@ -33,6 +33,9 @@ if TYPE_CHECKING:  # the bottom layer imports no other subpackage, not even for 
     from torch import nn
 
 __all__ = [
+    "SHIPPED_AMORTISED_HEADS",
+    "find_amortised_head",
+    "load_amortised_head",
     "DEFAULT_GRASP_CHECKSUM",
     "DEFAULT_GRASP_SHA256",
     "DEFAULT_OCCUPANCY_CHECKSUM",
@@ -269,3 +272,51 @@ def load_default_three_finger_model() -> nn.Module:
     if not _instance_of(model, "MultiFingerModel"):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a MultiFingerModel")
     return model.eval()
+
+
+SHIPPED_AMORTISED_HEADS: dict[str, str] = {}
+"""Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
+shipped grasp model it was distilled from (each head also records that model's fingerprint and
+refuses any other model)."""
+
+
+def load_amortised_head(stem: str | Path) -> nn.Module:
+    """An amortised MAP head: the checkpoint ``stem`` (``STEM.pt`` + ``STEM.json``) or a shipped name (eval mode).
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        TypeError: the checkpoint is not an AmortisedHead.
+        bayesgrasp.models.checkpoint.CheckpointError: a file differs from its checksum (or, for a
+            shipped head, from the pin in :data:`SHIPPED_CHECKSUMS`).
+    """
+    from bayesgrasp.models.checkpoint import load
+
+    base = Path(stem)
+    if base.suffix in (".pt", ".json"):
+        base = base.with_suffix("")
+    if len(base.parts) == 1 and base.name in SHIPPED_AMORTISED_HEADS and not base.with_name(base.name + ".json").exists():
+        base = MODELS_DIR / base.name
+    missing = [str(base.with_name(base.name + ext)) for ext in (".pt", ".json") if not base.with_name(base.name + ext).is_file()]
+    if missing:
+        raise FileNotFoundError(f"amortised head {stem}: checkpoint file(s) not found: {', '.join(missing)}")
+    head = load(base)
+    if not _instance_of(head, "AmortisedHead"):
+        raise TypeError(f"{stem} holds a {type(head).__name__}, not an AmortisedHead")
+    return head.eval()
+
+
+def find_amortised_head(teacher_fingerprint: str) -> Path | None:
+    """Stem of the shipped amortised head distilled from the grasp model of this fingerprint, or None.
+
+    ``teacher_fingerprint``: ``bayesgrasp.planning.amortised.model_fingerprint(model)``; compared with
+    the fingerprint each shipped head's JSON records (no weights are read).
+    """
+    from bayesgrasp.models.checkpoint import read_metadata
+
+    for name in SHIPPED_AMORTISED_HEADS:
+        stem = MODELS_DIR / name
+        if not stem.with_name(name + ".json").is_file():
+            continue
+        if read_metadata(stem)["config"].get("teacher_fingerprint") == teacher_fingerprint:
+            return stem
+    return None

@@ -28,6 +28,7 @@ __all__ = ["CHECKPOINTABLE", "import_listed", "listed_location"]
 
 CHECKPOINTABLE: Mapping[str, str] = MappingProxyType(
     {
+        "AmortisedHead": "bayesgrasp.planning.amortised:AmortisedHead",
         "AngleS1": "bayesgrasp.nre.embeddings:AngleS1",
         "BoxScale": "bayesgrasp.nre.embeddings:BoxScale",
         "ConvOccupancyNetwork": "bayesgrasp.perception.occupancy:ConvOccupancyNetwork",

@@ -208,7 +208,7 @@ def train_head(
         loss.backward()
         opt.step()
         sched.step()
-        parts["loss"] = float(loss)
+        parts["loss"] = float(loss.detach())
         history.append(parts)
         if progress is not None:
             progress(step + 1, parts)
