@@ -108,3 +108,28 @@ def test_plan_options_reach_the_map_planner_and_are_checked():
         make_planner_factory("map4", None, {"stepz": 3})
     with pytest.raises(ValueError, match="only applies to map4 / map6"):
         make_planner_factory("antipodal", None, {"steps": 3})
+
+
+def test_fast_planners_are_registered_and_refuse_a_head_of_another_model(tmp_path):
+    import torch
+
+    from bayesgrasp.cli.benchmark import PLANNERS, make_planner_factory
+    from bayesgrasp.models import checkpoint, load_grasp_model
+    from bayesgrasp.planning.amortised import AmortisedHead, AmortisedModelMismatchError, model_fingerprint
+
+    assert {"map4-fast", "map6-fast"} <= set(PLANNERS)
+    model4 = load_grasp_model(4)
+    torch.manual_seed(0)
+    head = AmortisedHead(4, grid=(4, 4, 3), hidden=8, teacher_fingerprint=model_fingerprint(model4),
+                         teacher_name="grasp4_default")
+    checkpoint.save(head, tmp_path / "head4")
+    planner = make_planner_factory("map4-fast", None, {"steps": 2}, tmp_path / "head4")(3)
+    assert planner.name == "map4-fast" and planner.amortised is not None and planner.plan_options == {"steps": 2}
+    with pytest.raises(TypeError, match="unknown plan option"):
+        make_planner_factory("map4-fast", None, {"n_prior": 3}, tmp_path / "head4")
+    with pytest.raises(ValueError, match="--head only applies"):
+        make_planner_factory("map4", None, None, tmp_path / "head4")
+    other = AmortisedHead(4, grid=(4, 4, 3), hidden=8, teacher_fingerprint="0" * 64, teacher_name="another")
+    checkpoint.save(other, tmp_path / "other4")
+    with pytest.raises(AmortisedModelMismatchError, match="distilled from another"):
+        make_planner_factory("map4-fast", None, None, tmp_path / "other4")

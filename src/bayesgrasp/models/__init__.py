@@ -110,6 +110,8 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # not the default yet). ``load_grasp_model(6, "grasp6_r1")``, ``--model grasp6_r1``.
     "grasp6_r1": "170088f14db3c952bf6aa685850325f9e62d544b157ba48e8d3f679c17e1dd53",
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
+    # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
+    "amortised6_r1": "ae4d8ae5cadfc7e3bffcb7ba7c4d7cb9afa7addcd535b487e510e180915a4794",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -274,7 +276,9 @@ def load_default_three_finger_model() -> nn.Module:
     return model.eval()
 
 
-SHIPPED_AMORTISED_HEADS: dict[str, str] = {}
+SHIPPED_AMORTISED_HEADS: dict[str, str] = {
+    "amortised6_r1": "grasp6_r1",
+}
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
 refuses any other model)."""

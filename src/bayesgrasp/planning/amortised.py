@@ -127,7 +127,7 @@ class AmortisedHead(nn.Module):
         grid: cells per axis (nx, ny, nz).
         fingertip_offset: d of c = x + d R e_z (the teacher model's), m.
         plane_low, plane_high: the feature planes' workspace box, m.
-        hidden: channels of the plane convolutions and width of the per-cell MLP.
+        hidden: width of the per-cell MLP (the plane convolutions keep the planes' C channels).
         teacher_fingerprint: :func:`model_fingerprint` of the grasp model distilled from.
         teacher_name: its name (for messages), e.g. ``"grasp6_r1"``.
     """
@@ -169,11 +169,11 @@ class AmortisedHead(nn.Module):
         # receptive field); detail: the raw planes. Both sampled at the cell centres.
         self.conv = nn.Sequential(
             nn.AvgPool2d(2),
-            nn.Conv2d(channels, hidden, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(hidden, hidden, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
         )
         self.mlp = nn.Sequential(
-            nn.Linear(3 * (hidden + channels) + 3, hidden), nn.ReLU(),
+            nn.Linear(6 * channels + 3, hidden), nn.ReLU(),
             nn.Linear(hidden, hidden), nn.ReLU(),
             nn.Linear(hidden, 1 + 3 + self.orientation_dim),
         )
@@ -252,13 +252,13 @@ class AmortisedHead(nn.Module):
         B, _, C, Rh, Rw = planes.shape
         raw = planes.to(self._unit.dtype)
         feat = self.conv(raw.reshape(B * 3, C, Rh, Rw))
-        feat = feat.reshape(B, 3, self.hidden, feat.shape[-2], feat.shape[-1])
+        feat = feat.reshape(B, 3, C, feat.shape[-2], feat.shape[-1])
         sampled = []
         for p, (wa, ha) in enumerate(_PLANE_AXES):
             uv = self._unit[:, [wa, ha]].reshape(1, -1, 1, 2).expand(B, -1, -1, -1)
             for grid in (feat[:, p], raw[:, p]):
                 s = F.grid_sample(grid, uv, mode="bilinear", padding_mode="border", align_corners=False)
-                sampled.append(s.squeeze(-1).transpose(1, 2))  # (B, G, hidden or C)
+                sampled.append(s.squeeze(-1).transpose(1, 2))  # (B, G, C)
         x = torch.cat(sampled + [self._box_unit.unsqueeze(0).expand(B, -1, -1)], dim=-1)
         out = self.mlp(x)
         logits = out[..., 0]
