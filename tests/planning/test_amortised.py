@@ -11,7 +11,6 @@ import torch
 from bayesgrasp import models
 from bayesgrasp.distributions.occupancy_prior import grasp_point
 from bayesgrasp.models import checkpoint
-from bayesgrasp.nre.grasp_estimators import planes_to_tensor
 from bayesgrasp.planning import plan
 from bayesgrasp.planning.amortised import (
     AmortisedHead,
@@ -198,3 +197,33 @@ def test_loading_refuses_a_missing_or_foreign_checkpoint(tmp_path, model):
     checkpoint.save(model.occupancy, tmp_path / "occ")
     with pytest.raises(TypeError, match="AmortisedHead"):
         models.load_amortised_head(tmp_path / "occ")
+
+
+@pytest.fixture(scope="module")
+def held_out_observation():
+    """A benchmark observation of a packed scene of held-out objects (never used to distil a head)."""
+    pytest.importorskip("pybullet")
+    from bayesgrasp.benchmark.rounds import RoundConfig, observe
+    from bayesgrasp.sim import World, generate_scene, get_object_set
+
+    with World() as world:
+        generate_scene("packed", 5_200_000, get_object_set("random_urdfs_test"), mode="eval", n_objects=5, world=world)
+        return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
+
+
+def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation):
+    model = models.load_grasp_model(6, "grasp6_r1")
+    head = models.load_amortised_head("amortised6_r1")
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r1"
+    full = plan(held_out_observation, model, generator=5)
+    # The same generator seed gives the same point cloud, hence the same posterior.
+    fast0 = plan(held_out_observation, model, generator=5, amortised=head, steps=0)
+    fast = plan(held_out_observation, model, generator=5, amortised=head)
+    # Held-out scenes of the distillation (docs/BENCHMARKS.md 12.7): median gap 0.19 nats without
+    # refinement, 0.04 with the default 5 steps; every one within 1 nat.
+    assert fast0.best.log_posterior >= full.best.log_posterior - 1.5
+    assert fast.best.log_posterior >= full.best.log_posterior - 1.0
+    assert fast.best.log_posterior >= fast0.best.log_posterior - 1e-6
+    # It refuses the model it was not distilled from.
+    with pytest.raises(AmortisedModelMismatchError, match="grasp6_r1"):
+        plan(held_out_observation, models.load_grasp_model(6, "grasp6_default"), generator=5, amortised=head)

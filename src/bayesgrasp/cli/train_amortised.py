@@ -167,13 +167,13 @@ def run(args: argparse.Namespace) -> int:
     val = _score(model, head, dict(val_scenes), teach_val)
     report = {
         "teacher_model": name, "teacher_fingerprint": head.teacher_fingerprint,
-        "data": [str(d) for d in args.data], "val": [str(d) for d in args.val or []],
+        "data": [str(d) for d in args.data], "val_data": [str(d) for d in args.val or []],
         "train_scenes": len(seeds), "val_scenes": len(teach_val),
         "teacher_seconds_total": teacher_cpu, "train_seconds": train_s,
         "process_cpu_seconds": time.process_time() - cpu0,
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
                      if k not in ("func",) and not isinstance(v, list)} | {"grid": args.grid},
-        "final_loss": history[-1], "val": val,
+        "final_loss": history[-1], "val": val,  # held-out gaps to the teacher (see _score)
     }
     path = Path(f"{args.out}.train.json")
     path.write_text(json.dumps(report, indent=2, default=str) + "\n")

@@ -5,15 +5,18 @@
 - :class:`GraspPosterior`: p(h | S = 1, o = 1, P) ~ r(S = 1 | h, o, P) p(h | o = 1, P)
   for one observation (encoded once).
 - :class:`Grasp`: a grasp pose ``T_world_grasp`` with its width, score and probabilities (the one grasp type).
-- :func:`plan`: MAP by the seed's Ch. 10 recipe, ranked alternatives, posterior samples.
+- :func:`plan`: MAP by the seed's Ch. 10 recipe, ranked alternatives, posterior samples;
+  ``plan(..., amortised=head)``: amortised MAP (:class:`AmortisedHead`, :func:`plan_amortised`).
 """
 
+from bayesgrasp.planning.amortised import AmortisedHead, AmortisedModelMismatchError
 from bayesgrasp.planning.grasp import Grasp
 from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.planner import (
     GraspPlan,
     grasp_pose_workspace,
     plan,
+    plan_amortised,
     plan_posterior,
 )
 from bayesgrasp.planning.posterior import (
@@ -23,6 +26,8 @@ from bayesgrasp.planning.posterior import (
 )
 
 __all__ = [
+    "AmortisedHead",
+    "AmortisedModelMismatchError",
     "EmptyObservationError",
     "Grasp",
     "GraspModel",
@@ -32,5 +37,6 @@ __all__ = [
     "SuccessRateEstimate",
     "grasp_pose_workspace",
     "plan",
+    "plan_amortised",
     "plan_posterior",
 ]

@@ -22,6 +22,11 @@
 5. optionally (``n_posterior_samples > 0``) draw posterior samples by
    geodesic HMC with chains started at the optimised points.
 
+``plan(..., amortised=head)`` replaces steps 2-3 by an amortised head distilled from the model's
+own plans (:func:`plan_amortised`, :mod:`bayesgrasp.planning.amortised`): one forward pass on the
+encoded observation proposes ranked grasps, the posterior scores them in one batch, and a few
+optimiser steps (default 5) refine the best.
+
 Wall times of every stage are in :attr:`GraspPlan.timing`.
 
 Nothing to grasp is explicit: :func:`plan` raises
@@ -130,12 +135,13 @@ class GraspPlan:
         grasps: ranked grasps, best first (``grasps[0]`` is the MAP).
         map_result: the optimiser's full output (all k starts).
         prior_values: (n_prior,) log posterior of every prior sample drawn
-            for initialisation (the plan's best value is >= their max).
+            for initialisation (the plan's best value is >= their max); of an amortised plan
+            (:func:`plan_amortised`), the (2 n_cells,) log posterior of the head's proposals.
         success_rate: the p(S = 1 | obs) estimate used.
         samples: (n, D) posterior samples (``posterior_sampler``: IMH or HMC), or None.
         hmc: the output of HMC when it drew the samples, else None.
         timing: seconds per stage ("posterior", "success_rate", "init",
-            "optimise", "imh" or "hmc" (the sampler), "total").
+            "optimise", "imh" or "hmc" (the sampler), "total"; amortised plans also "head").
         dof: 4 or 6.
         motion: with ``plan(..., arm=)``: the :class:`~bayesgrasp.planning.motion.GraspMotion`
             executing ``grasps[0]`` (None when no grasp is reachable); else None.
