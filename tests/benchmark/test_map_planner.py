@@ -143,3 +143,31 @@ def test_a_whole_benchmark_round_runs(model6, tmp_path):
     # Each executed grasp logs the model's p(S = 1 | h, obs), a probability (not the -1 of "none").
     assert all(0.0 <= g.p_success <= 1.0 for g in grasps)
     assert "map6" in summaries
+
+
+def test_map6_fast_plans_through_its_head_and_refuses_another_model(model6, model4, thin_box_observation):
+    import torch
+
+    from bayesgrasp.planning.amortised import AmortisedHead, AmortisedModelMismatchError, model_fingerprint
+
+    torch.manual_seed(0)
+    head = AmortisedHead(6, grid=(6, 6, 5), hidden=8, teacher_fingerprint=model_fingerprint(model6))
+    planner = MAPPlanner(model6, seed=0, amortised=head, steps=2, n_cells=8, k=4)
+    assert planner.name == "map6-fast"
+    out = planner(thin_box_observation)
+    assert isinstance(out, PlannerOutput) and 1 <= len(out) <= 4 and out.scores[0] == 1.0
+    assert all(g.planner == "map6-fast" for g in out.grasps)
+    assert "head" in planner.last_plan.timing and planner.last_plan.prior_values.shape == (16,)
+    # The same seed, the same grasps.
+    again = MAPPlanner(model6, seed=0, amortised=head, steps=2, n_cells=8, k=4)(thin_box_observation)
+    assert np.allclose(_positions(out), _positions(again))
+    other = _model(model6.occupancy, 6)  # seeded initialisation: the same weights, the same fingerprint
+    MAPPlanner(other, seed=0, amortised=head)
+    with torch.no_grad():
+        next(other.ratio.parameters()).mul_(1.01)
+    with pytest.raises(AmortisedModelMismatchError):
+        MAPPlanner(other, seed=0, amortised=head)
+    with pytest.raises(AmortisedModelMismatchError, match="DoF"):
+        MAPPlanner(model4, seed=0, amortised=head)
+    with pytest.raises(ValueError, match="objective"):
+        MAPPlanner(model6, seed=0, amortised=head, objective="ratio")
