@@ -11,7 +11,8 @@ between scenes so every variant sees the same load:
 - ``plan`` of the full planner (defaults) and ``plan(..., amortised=head, steps=s)`` for every
   ``s`` in ``--steps`` (total wall time of the plan, point cloud and encoding included).
 
-Prints medians (s) of each, the median per-scene ratio full / amortised, and the quality of the
+Prints medians of each, wall and thread CPU time (``time.thread_time``: what a shared machine's
+contention does not inflate; torch runs one thread here), the median per-scene ratio full / amortised (wall), and the quality of the
 amortised plans against the full one on the same observation: the median gap of the best
 grasp's log posterior (full - amortised; the planners' own point clouds differ by their
 resampling seed, so the gap is of two posteriors that differ a little) and the median
@@ -68,6 +69,7 @@ def main() -> None:
         head = load_amortised_head(head_stem)
         variants = ["full"] + [f"amortised_{s}" for s in steps_list]
         times: dict[str, list[float]] = {v: [] for v in variants + ["encode", "head"]}
+        cpu: dict[str, list[float]] = {v: [] for v in variants + ["encode", "head"]}
         best: dict[str, list[float]] = {v: [] for v in variants}
         prob: dict[str, list[float]] = {v: [] for v in variants}
         plan(observations[0].depth_views_only(), model, generator=0)  # warm-up
@@ -75,23 +77,27 @@ def main() -> None:
         for i, obs in enumerate(observations):
             obs = obs.depth_views_only()
             points = torch.as_tensor(obs.point_cloud(model.n_points, rng=i), dtype=torch.float32)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             with torch.no_grad():
                 planes = model.occupancy.encode(points[None])
             times["encode"].append(time.perf_counter() - t)
+            cpu["encode"].append(time.thread_time() - c)
             stacked = planes_to_tensor(planes)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             head.propose(stacked, 32)
             times["head"].append(time.perf_counter() - t)
+            cpu["head"].append(time.thread_time() - c)
             order = variants if i % 2 == 0 else variants[::-1]
             for v in order:
                 kw = {} if v == "full" else {"amortised": head, "steps": int(v.split("_")[1])}
+                c = time.thread_time()
                 result = plan(obs, model, generator=1000 + i, **kw)
+                cpu[v].append(time.thread_time() - c)
                 times[v].append(result.timing["total"])
                 best[v].append(result.best.log_posterior)
                 prob[v].append(result.best.success_probability)
         med = {k: statistics.median(v) for k, v in times.items()}
-        rows = {"median_s": med}
+        rows = {"median_s": med, "median_cpu_s": {k: statistics.median(v) for k, v in cpu.items()}}
         for v in variants[1:]:
             rows[f"ratio_full_over_{v}"] = statistics.median(f / a for f, a in zip(times["full"], times[v]))
             rows[f"gap_{v}"] = statistics.median(f - a for f, a in zip(best["full"], best[v]))
@@ -101,9 +107,9 @@ def main() -> None:
         report[f"dof{dof}"] = rows
         print(f"{dof}-DoF ({args.scenes} scenes, head {Path(str(head_stem)).name}):")
         for k, v in med.items():
-            print(f"  median {k:14s} {v * 1000:8.1f} ms")
+            print(f"  median {k:14s} {v * 1000:8.1f} ms wall, {rows['median_cpu_s'][k] * 1000:8.1f} ms thread CPU")
         for k, v in rows.items():
-            if k != "median_s":
+            if k not in ("median_s", "median_cpu_s"):
                 print(f"  {k}: {v}")
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2) + "\n")

@@ -112,6 +112,7 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "ae4d8ae5cadfc7e3bffcb7ba7c4d7cb9afa7addcd535b487e510e180915a4794",
+    "amortised4_default": "3acf6848a172b8f9f2f3fff550f26e407a8f7c29532cfc34641be140a451b71d",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -278,6 +279,7 @@ def load_default_three_finger_model() -> nn.Module:
 
 SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised6_r1": "grasp6_r1",
+    "amortised4_default": "grasp4_default",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
