@@ -14,8 +14,8 @@ between scenes so every variant sees the same load:
 Prints medians of each, wall and thread CPU time (``time.thread_time``: what a shared machine's
 contention does not inflate; torch runs one thread here), the median per-scene ratio full / amortised (wall), and the quality of the
 amortised plans against the full one on the same observation: the median gap of the best
-grasp's log posterior (full - amortised; the planners' own point clouds differ by their
-resampling seed, so the gap is of two posteriors that differ a little) and the median
+grasp's log posterior (full - amortised; both get the same generator seed, hence the same point
+cloud and posterior) and the median
 p(S = 1 | h, obs) of each best grasp.
 
 Usage:
