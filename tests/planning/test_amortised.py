@@ -173,9 +173,11 @@ def test_training_fits_a_teacher_and_the_checkpoint_round_trips(model, tmp_path)
                          teacher_fingerprint=model_fingerprint(model), teacher_name="test")
     planes = encode_planes(model, cloud)
     targets = stack_targets([cell_targets(head, scene)])
-    before, _ = head_loss(head, planes, targets)
+    with torch.no_grad():
+        before, _ = head_loss(head, planes, targets)
     history = train_head(head, planes, targets, steps=60, generator=0, batch_size=1, lr=5e-3)
-    after, _ = head_loss(head, planes, targets)
+    with torch.no_grad():
+        after, _ = head_loss(head, planes, targets)
     assert float(after) < 0.7 * float(before), (float(before), float(after))
     assert len(history) == 60 and not head.training
     # The best cell of the trained head is among the teacher's best cells.
@@ -211,10 +213,13 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation):
-    model = models.load_grasp_model(6, "grasp6_r1")
-    head = models.load_amortised_head("amortised6_r1")
-    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r1"
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r1", "amortised6_r1", "grasp6_default"),
+                                                       (4, None, "amortised4_default", None)])
+def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
+    model = models.load_grasp_model(dof, teacher)
+    head = models.load_amortised_head(name)
+    assert models.SHIPPED_AMORTISED_HEADS[name] == (teacher or f"grasp{dof}_default")
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / name
     full = plan(held_out_observation, model, generator=5)
     # The same generator seed gives the same point cloud, hence the same posterior.
     fast0 = plan(held_out_observation, model, generator=5, amortised=head, steps=0)
@@ -224,6 +229,9 @@ def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_obs
     assert fast0.best.log_posterior >= full.best.log_posterior - 1.5
     assert fast.best.log_posterior >= full.best.log_posterior - 1.0
     assert fast.best.log_posterior >= fast0.best.log_posterior - 1e-6
-    # It refuses the model it was not distilled from.
-    with pytest.raises(AmortisedModelMismatchError, match="grasp6_r1"):
-        plan(held_out_observation, models.load_grasp_model(6, "grasp6_default"), generator=5, amortised=head)
+    # It refuses a model it was not distilled from.
+    with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
+        plan(held_out_observation, models.load_grasp_model(10 - dof), generator=5, amortised=head)
+    if other is not None:
+        with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
+            plan(held_out_observation, models.load_grasp_model(dof, other), generator=5, amortised=head)
