@@ -7,7 +7,9 @@ planner protocol (``planner(observation) -> PlannerOutput``):
   its views that have no valid pixel (they carry nothing);
 - ``objective="posterior"`` (default) is the seed's MAP of p(h | S = 1, o = 1, P);
   ``objective="ratio"`` is its MLE baseline, argmax r(S = 1 | h, obs) over the
-  prior's support;
+  prior's support; ``amortised=head`` plans the MAP by an
+  :class:`~bayesgrasp.planning.amortised.AmortisedHead` distilled from the model
+  (``map4-fast`` / ``map6-fast``, :func:`~bayesgrasp.planning.planner.plan_amortised`);
 - the plan's ranked, distinct :class:`~bayesgrasp.planning.grasp.Grasp` objects (world
   frame, the gripper opening of the model as width) are returned named after the planner,
   each pose rounded once through its quaternion as the benchmark has always executed it
