@@ -150,7 +150,6 @@ def test_map6_fast_plans_through_its_head_and_refuses_another_model(model6, mode
 
     from bayesgrasp.planning.amortised import AmortisedHead, AmortisedModelMismatchError, model_fingerprint
 
-    torch.manual_seed(0)
     head = AmortisedHead(6, grid=(6, 6, 5), hidden=8, teacher_fingerprint=model_fingerprint(model6))
     planner = MAPPlanner(model6, seed=0, amortised=head, steps=2, n_cells=8, k=4)
     assert planner.name == "map6-fast"

@@ -111,15 +111,12 @@ def test_plan_options_reach_the_map_planner_and_are_checked():
 
 
 def test_fast_planners_are_registered_and_refuse_a_head_of_another_model(tmp_path):
-    import torch
-
     from bayesgrasp.cli.benchmark import PLANNERS, make_planner_factory
     from bayesgrasp.models import checkpoint, load_grasp_model
     from bayesgrasp.planning.amortised import AmortisedHead, AmortisedModelMismatchError, model_fingerprint
 
     assert {"map4-fast", "map6-fast"} <= set(PLANNERS)
     model4 = load_grasp_model(4)
-    torch.manual_seed(0)
     head = AmortisedHead(4, grid=(4, 4, 3), hidden=8, teacher_fingerprint=model_fingerprint(model4),
                          teacher_name="grasp4_default")
     checkpoint.save(head, tmp_path / "head4")

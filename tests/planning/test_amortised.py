@@ -52,7 +52,6 @@ def model(request):
 
 @pytest.fixture(scope="module")
 def head(model):
-    torch.manual_seed(0)
     return AmortisedHead(model.dof, prior_low=model.prior_low, prior_high=model.prior_high, grid=(6, 6, 5),
                          fingertip_offset=model.fingertip_offset, hidden=16,
                          teacher_fingerprint=model_fingerprint(model), teacher_name=f"grasp{model.dof}_default").eval()
@@ -70,7 +69,8 @@ def test_cell_grid_and_index_agree():
 
 def test_forward_shapes_unit_orientations_and_centres_in_the_box(model, head):
     planes = encode_planes(model, _cloud())
-    logits, c, o = head(planes)
+    with torch.no_grad():
+        logits, c, o = head(planes)
     G = head.n_cells
     assert logits.shape == (1, G) and c.shape == (1, G, 3) and o.shape == (1, G, head.orientation_dim)
     lo, hi = torch.tensor(model.prior_low, dtype=c.dtype), torch.tensor(model.prior_high, dtype=c.dtype)
@@ -167,8 +167,7 @@ def test_training_fits_a_teacher_and_the_checkpoint_round_trips(model, tmp_path)
     scene = teacher_scene(post, generator=1, n_prior=256, plan_options={"n_prior": 100, "k": 4, "steps": 3})
     assert scene.h.shape[0] == scene.values.shape[0] == 260 - int((~torch.isfinite(scene.values)).sum())
     assert int(scene.is_map.sum()) == 4
-    torch.manual_seed(1)
-    head = AmortisedHead(model.dof, prior_low=model.prior_low, prior_high=model.prior_high, grid=(6, 6, 5),
+    head = AmortisedHead(model.dof, init_seed=1, prior_low=model.prior_low, prior_high=model.prior_high, grid=(6, 6, 5),
                          fingertip_offset=model.fingertip_offset, hidden=16,
                          teacher_fingerprint=model_fingerprint(model), teacher_name="test")
     planes = encode_planes(model, cloud)

@@ -150,10 +150,10 @@ def run(args: argparse.Namespace) -> int:
     points = dict(train_scenes)
     seeds = sorted(teach)
     planes = torch.cat([encode_planes(model, points[s]) for s in seeds])
-    torch.manual_seed(args.seed)  # nn.Module init draws from torch's default generator: pin it
     head = AmortisedHead(args.dof, channels=int(planes.shape[2]), prior_low=model.prior_low,
                          prior_high=model.prior_high, grid=args.grid, fingertip_offset=model.fingertip_offset,
-                         hidden=args.hidden, teacher_fingerprint=model_fingerprint(model), teacher_name=name)
+                         hidden=args.hidden, teacher_fingerprint=model_fingerprint(model), teacher_name=name,
+                         init_seed=args.seed)
     targets = stack_targets([cell_targets(head, teach[s]) for s in seeds])
 
     def progress(step: int, parts: dict[str, float]) -> None:

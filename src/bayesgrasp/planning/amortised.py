@@ -130,6 +130,8 @@ class AmortisedHead(nn.Module):
         hidden: width of the per-cell MLP (the plane convolutions keep the planes' C channels).
         teacher_fingerprint: :func:`model_fingerprint` of the grasp model distilled from.
         teacher_name: its name (for messages), e.g. ``"grasp6_r1"``.
+        init_seed: seed of the initial weights (drawn in a forked RNG state: the global one is
+            untouched). Not part of the config: a checkpoint's weights are in its state dict.
     """
 
     def __init__(
@@ -146,8 +148,11 @@ class AmortisedHead(nn.Module):
         hidden: int = 64,
         teacher_fingerprint: str = "",
         teacher_name: str = "",
+        init_seed: int = 0,
     ) -> None:
         super().__init__()
+        if isinstance(init_seed, bool) or not isinstance(init_seed, int):
+            raise TypeError(f"init_seed must be an int, got {type(init_seed).__name__}")
         if dof not in (4, 6):
             raise ValueError(f"dof must be 4 or 6, got {dof!r}")
         if len(grid) != 3 or any(int(g) < 1 for g in grid):
@@ -167,16 +172,9 @@ class AmortisedHead(nn.Module):
         self._verified: tuple[Any, ...] | None = None
         # Context: the planes pooled to half resolution (15 mm cells), two 3x3 convolutions (~6 cm
         # receptive field); detail: the raw planes. Both sampled at the cell centres.
-        self.conv = nn.Sequential(
-            nn.AvgPool2d(2),
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
-        )
-        self.mlp = nn.Sequential(
-            nn.Linear(6 * channels + 3, hidden), nn.ReLU(),
-            nn.Linear(hidden, hidden), nn.ReLU(),
-            nn.Linear(hidden, 1 + 3 + self.orientation_dim),
-        )
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(init_seed)
+            self._build_layers(channels, hidden)
         centres, size = cell_grid(self.prior_low, self.prior_high, self.grid)
         plo = torch.tensor(self.plane_low, dtype=torch.float64)
         phi = torch.tensor(self.plane_high, dtype=torch.float64)
@@ -187,6 +185,19 @@ class AmortisedHead(nn.Module):
         self.register_buffer("cell_size", size, persistent=False)
         self.register_buffer("_unit", unit.float(), persistent=False)
         self.register_buffer("_box_unit", (2.0 * (centres - box_lo) / (box_hi - box_lo) - 1.0).float(), persistent=False)
+
+    def _build_layers(self, channels: int, hidden: int) -> None:
+        """The plane convolutions and the per-cell MLP (initialised from torch's current RNG state)."""
+        self.conv = nn.Sequential(
+            nn.AvgPool2d(2),
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+        )
+        self.mlp = nn.Sequential(
+            nn.Linear(6 * channels + 3, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, 1 + 3 + self.orientation_dim),
+        )
 
     @property
     def n_cells(self) -> int:
