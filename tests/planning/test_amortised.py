@@ -212,13 +212,15 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r1", "amortised6_r1", "grasp6_default"),
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r1", "amortised6_r1", "grasp6_r0"),
                                                        (4, None, "amortised4_default", None)])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
     head = models.load_amortised_head(name)
     assert models.SHIPPED_AMORTISED_HEADS[name] == (teacher or f"grasp{dof}_default")
     assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / name
+    # The default grasp model of the DoF is the head's teacher: plan(..., amortised=) works with it.
+    head.check_model(models.load_default_grasp_model(dof))
     full = plan(held_out_observation, model, generator=5)
     # The same generator seed gives the same point cloud, hence the same posterior.
     fast0 = plan(held_out_observation, model, generator=5, amortised=head, steps=0)

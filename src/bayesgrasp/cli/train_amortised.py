@@ -145,7 +145,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"teacher: {len(teach)} train + {len(teach_val)} val scenes in {args.teacher}")
         return 0
 
-    name = Path(str(args.model)).name if args.model is not None else f"grasp{args.dof}_default"
+    from bayesgrasp.models import DEFAULT_GRASP_NAME
+
+    name = Path(str(args.model)).name if args.model is not None else DEFAULT_GRASP_NAME[args.dof]
     t_train = time.perf_counter()
     points = dict(train_scenes)
     seeds = sorted(teach)
