@@ -450,6 +450,35 @@ def test_fuzz_plan_options(model4, options):
             assert (g.position >= -TCP_MARGIN).all() and (g.position <= WORKSPACE + TCP_MARGIN).all()
 
 
+@CHEAP
+@given(st.fixed_dictionaries({}, optional={
+    "n_cells": st.sampled_from([0, -1, 1, 8, 2.5, True, "8", None, 10**6]),
+    "k": st.sampled_from([0, -3, 1, 2, 17, 2.0, None]),
+    "steps": st.sampled_from([-1, 0, 1, 1.5, "2"]),
+    "n_alternatives": st.sampled_from([0, 1, -1, 1.0]),
+    "method": st.sampled_from(["adam", "gd", "cg", "bogus", None]),
+    "n_success_samples": st.sampled_from([0, 1, 3, -5, None]),
+    "objective": st.sampled_from(["posterior", None]),
+    "generator": st.sampled_from([0, -1, 1.5, "seed", None, torch.Generator().manual_seed(1)]),
+}))
+def test_fuzz_plan_amortised_options(model4, amortised4, options):
+    """plan(..., amortised=) options on a valid small cloud: refused clearly or a valid plan."""
+    opts = dict(n_cells=8, k=2, steps=1, n_alternatives=2)
+    opts.update(options)
+    generator = opts.pop("generator", 0)
+    result = refused_or(lambda: plan(GOOD_CLOUD, model4, generator=generator, amortised=amortised4, **opts))
+    if result is not None:
+        assert 1 <= len(result.grasps) <= opts["n_alternatives"]
+        for g in result.grasps:
+            assert np.isfinite(g.T_world_grasp).all() and 0.0 <= g.success_probability <= 1.0
+            assert (g.position >= -TCP_MARGIN).all() and (g.position <= WORKSPACE + TCP_MARGIN).all()
+
+
+@pytest.fixture(scope="module")
+def amortised4():
+    return models.load_amortised_head("amortised4_default")
+
+
 # --------------------------------------------------------------------------- checkpoints
 
 
