@@ -34,10 +34,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw
+from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import module_to_config, register_checkpointable
 
-__all__ = ["AmortisedHead", "AmortisedModelMismatchError", "cell_grid", "model_fingerprint", "orientation_repr"]
+__all__ = ["AmortisedHead", "AmortisedModelMismatchError", "cell_grid", "cell_index", "model_fingerprint",
+           "orientation_repr"]
 
 #: Plane order of :func:`~bayesgrasp.nre.grasp_estimators.planes_to_tensor` and the coordinates
 #: (W axis, H axis) each plane is indexed by.
@@ -72,7 +73,7 @@ def _model_state_key(model: nn.Module) -> tuple[Any, ...]:
 
 
 def cell_grid(low: Sequence[float], high: Sequence[float], shape: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Centres ``(G, 3)`` (float64, x fastest... z slowest: index = (iz * ny + iy) * nx + ix) and cell size ``(3,)``."""
+    """Cell centres ``(G, 3)`` (float64; index (iz * ny + iy) * nx + ix) and the cell size ``(3,)`` of a box grid."""
     lo = torch.tensor(list(low), dtype=torch.float64)
     hi = torch.tensor(list(high), dtype=torch.float64)
     n = torch.tensor(list(shape), dtype=torch.float64)
@@ -100,8 +101,6 @@ def orientation_repr(h: torch.Tensor) -> torch.Tensor:
     if h.shape[-1] == 5:
         return h[..., 3:5]
     if h.shape[-1] == 7:
-        from bayesgrasp.geometry.transforms import quat_xyzw_to_matrix
-
         R = quat_xyzw_to_matrix(h[..., 3:7])
         return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
     raise ValueError(f"h must have shape (*, 5) or (*, 7), got {tuple(h.shape)}")

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from bayesgrasp.distributions.occupancy_prior import grasp_point
 from bayesgrasp.nre.grasp_estimators import planes_to_tensor
 from bayesgrasp.planning.amortised import AmortisedHead, cell_index, orientation_repr
 from bayesgrasp.planning.planner import plan_posterior
@@ -110,8 +111,6 @@ class CellTargets:
 def cell_targets(head: AmortisedHead, scene: TeacherScene) -> CellTargets:
     """The best candidate per cell of ``head``'s grid (module docstring)."""
     h = scene.h.to(torch.float64)
-    from bayesgrasp.distributions.occupancy_prior import grasp_point
-
     c = grasp_point(h, head.fingertip_offset)
     cell = cell_index(c, head.prior_low, head.prior_high, head.grid).numpy()
     order = np.argsort(-scene.values.numpy(), kind="stable")
