@@ -161,9 +161,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--image-scale", type=float, default=1.0,
                    help="render at this fraction of 640x480 (default 1.0, the protocol)")
     p.add_argument("--model", default=None, metavar="STEM",
-                   help="map4 / map6: grasp model checkpoint stem (STEM.pt + STEM.json; default the shipped model)")
+                   help="map4 / map6 / map4-fast / map6-fast: grasp model checkpoint stem (STEM.pt + STEM.json) or "
+                        "shipped name (default the shipped model)")
     p.add_argument("--plan-options", default=None, metavar="JSON",
-                   help='map4 / map6: options of bayesgrasp.planning.plan as a JSON object, e.g. \'{"steps": 25}\' '
+                   help='map4 / map6: options of bayesgrasp.planning.plan as a JSON object, e.g. \'{"steps": 25}\'; '
+                        "map4-fast / map6-fast: of bayesgrasp.planning.plan_amortised, e.g. '{\"steps\": 0}' "
                         "(default: plan's defaults)")
     p.add_argument("--head", default=None, metavar="STEM",
                    help="map4-fast / map6-fast: amortised head checkpoint stem or shipped name (default the shipped "
