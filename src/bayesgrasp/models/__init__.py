@@ -33,6 +33,9 @@ if TYPE_CHECKING:  # the bottom layer imports no other subpackage, not even for 
     from torch import nn
 
 __all__ = [
+    "SHIPPED_AMORTISED_HEADS",
+    "find_amortised_head",
+    "load_amortised_head",
     "DEFAULT_GRASP_CHECKSUM",
     "DEFAULT_GRASP_NAME",
     "DEFAULT_GRASP_SHA256",
@@ -116,6 +119,9 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # the 6-DoF default.
     "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
+    # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
+    "amortised6_r1": "ae4d8ae5cadfc7e3bffcb7ba7c4d7cb9afa7addcd535b487e510e180915a4794",
+    "amortised4_default": "3acf6848a172b8f9f2f3fff550f26e407a8f7c29532cfc34641be140a451b71d",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -280,3 +286,54 @@ def load_default_three_finger_model() -> nn.Module:
     if not _instance_of(model, "MultiFingerModel"):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a MultiFingerModel")
     return model.eval()
+
+
+SHIPPED_AMORTISED_HEADS: dict[str, str] = {
+    "amortised6_r1": "grasp6_r1",
+    "amortised4_default": "grasp4_default",
+}
+"""Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
+shipped grasp model it was distilled from (each head also records that model's fingerprint and
+refuses any other model)."""
+
+
+def load_amortised_head(stem: str | Path) -> nn.Module:
+    """An amortised MAP head: the checkpoint ``stem`` (``STEM.pt`` + ``STEM.json``) or a shipped name (eval mode).
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        TypeError: the checkpoint is not an AmortisedHead.
+        bayesgrasp.models.checkpoint.CheckpointError: a file differs from its checksum (or, for a
+            shipped head, from the pin in :data:`SHIPPED_CHECKSUMS`).
+    """
+    from bayesgrasp.models.checkpoint import load
+
+    base = Path(stem)
+    if base.suffix in (".pt", ".json"):
+        base = base.with_suffix("")
+    if len(base.parts) == 1 and base.name in SHIPPED_AMORTISED_HEADS and not base.with_name(base.name + ".json").exists():
+        base = MODELS_DIR / base.name
+    missing = [str(base.with_name(base.name + ext)) for ext in (".pt", ".json") if not base.with_name(base.name + ext).is_file()]
+    if missing:
+        raise FileNotFoundError(f"amortised head {stem}: checkpoint file(s) not found: {', '.join(missing)}")
+    head = load(base)
+    if not _instance_of(head, "AmortisedHead"):
+        raise TypeError(f"{stem} holds a {type(head).__name__}, not an AmortisedHead")
+    return head.eval()
+
+
+def find_amortised_head(teacher_fingerprint: str) -> Path | None:
+    """Stem of the shipped amortised head distilled from the grasp model of this fingerprint, or None.
+
+    ``teacher_fingerprint``: ``bayesgrasp.planning.amortised.model_fingerprint(model)``; compared with
+    the fingerprint each shipped head's JSON records (no weights are read).
+    """
+    from bayesgrasp.models.checkpoint import read_metadata
+
+    for name in SHIPPED_AMORTISED_HEADS:
+        stem = MODELS_DIR / name
+        if not stem.with_name(name + ".json").is_file():
+            continue
+        if read_metadata(stem)["config"].get("teacher_fingerprint") == teacher_fingerprint:
+            return stem
+    return None
