@@ -236,3 +236,16 @@ def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_obs
     if other is not None:
         with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
             plan(held_out_observation, models.load_grasp_model(dof, other), generator=5, amortised=head)
+
+
+def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
+    # Calibrators map reported probabilities only; the plans, hence the head, stay valid.
+    from bayesgrasp.inference.calibration import IsotonicCalibrator
+
+    model = models.load_grasp_model(6, "grasp6_r1")
+    fp = model_fingerprint(model)
+    model.optimum_calibrator = IsotonicCalibrator().fit(np.linspace(0, 1, 20), np.arange(20) >= 12)
+    model.calibrator = None
+    assert model_fingerprint(model) == fp
+    model.max_opening = 0.07  # a planning parameter does change it
+    assert model_fingerprint(model) != fp

@@ -120,8 +120,8 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
-    "amortised6_r1": "ae4d8ae5cadfc7e3bffcb7ba7c4d7cb9afa7addcd535b487e510e180915a4794",
-    "amortised4_default": "3acf6848a172b8f9f2f3fff550f26e407a8f7c29532cfc34641be140a451b71d",
+    "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
+    "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 

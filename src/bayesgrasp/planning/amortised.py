@@ -49,15 +49,25 @@ class AmortisedModelMismatchError(ValueError):
     """An amortised head used with a grasp model other than the one it was distilled from."""
 
 
+#: config keys of a grasp model that change reported probabilities only, never a plan
+_CALIBRATOR_KEYS = ("calibrator", "optimum_calibrator")
+
+
 def model_fingerprint(model: nn.Module) -> str:
     """sha256 (hex) of a module's checkpoint config and every state-dict tensor (name, dtype, shape, bytes).
 
     Two grasp models have the same fingerprint exactly when they plan alike: the same class,
-    the same config (prior box, fingertip offset, calibrator, ...) and the same weights.  It
-    does not depend on where the model was loaded from.  About 10 ms for a shipped grasp model.
+    the same config (prior box, fingertip offset, ...) and the same weights.  The calibrators a
+    config may carry (``calibrator``, ``optimum_calibrator``) are left out: a monotone map of the
+    reported probability changes no plan, so a model recalibrated keeps its head.  It does not
+    depend on where the model was loaded from.  About 10 ms for a shipped grasp model.
     """
+    config = module_to_config(model)
+    inner = config.get("config")
+    if isinstance(inner, dict):
+        config = {**config, "config": {k: v for k, v in inner.items() if k not in _CALIBRATOR_KEYS}}
     h = hashlib.sha256()
-    h.update(json.dumps(module_to_config(model), sort_keys=True, separators=(",", ":")).encode())
+    h.update(json.dumps(config, sort_keys=True, separators=(",", ":")).encode())
     for name, tensor in sorted(model.state_dict().items()):
         t = tensor.detach().cpu().contiguous()
         h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
