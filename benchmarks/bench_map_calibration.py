@@ -50,15 +50,23 @@ KINDS = ("isotonic", "temperature")
 
 
 def read_runs(folders: list[Path]) -> tuple[np.ndarray, np.ndarray]:
-    """(raw p (G,), label (G,)) of every attempt with a probability in the folders' ``grasps.csv``."""
+    """(raw p (G,), label (G,)) of every attempt with a probability in the folders' ``grasps.csv``.
+
+    An attempt logged in two folders (the same planner, seed, round, attempt and grasp pose: runs
+    that share rounds) counts once."""
     p: list[float] = []
     y: list[int] = []
+    seen: set[tuple[str, ...]] = set()
     for folder in folders:
         path = folder / "grasps.csv"
         if not path.is_file():
             raise SystemExit(f"{path}: no such file (a `bayesgrasp benchmark --out` folder is needed)")
         with open(path, newline="") as fh:
             for row in csv.DictReader(fh):
+                key = tuple(row[k] for k in ("planner", "seed", "round_id", "attempt", "x", "y", "z", "qx", "qy", "qz", "qw"))
+                if key in seen:
+                    continue
+                seen.add(key)
                 v = float(row.get("p_success", -1.0))
                 if 0.0 <= v <= 1.0:
                     p.append(v)
