@@ -87,3 +87,33 @@ def json_object(text: str | None, flag: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ValueError(f"{flag} must be a JSON object, got {text!r}")
     return value
+
+
+class StageBars:
+    """One tqdm bar per stage of a study, one open at a time (stages run in order).
+
+    Call it as a study's ``progress(stage, n, total)`` callback; ``unit(stage)`` names the bar's
+    unit.  Use it as a context manager so the last bar is closed.
+    """
+
+    def __init__(self, unit: Any) -> None:
+        self._unit = unit
+        self._bars: dict[str, Any] = {}
+
+    def __call__(self, stage: str, n: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if stage not in self._bars:
+            self.close()
+            self._bars[stage] = tqdm(total=total, desc=stage, unit=self._unit(stage), leave=True)
+        self._bars[stage].update(n)
+
+    def close(self) -> None:
+        for bar in self._bars.values():
+            bar.close()
+
+    def __enter__(self) -> StageBars:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -77,9 +77,8 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
     import time
 
     import torch
-    from tqdm import tqdm
 
-    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.cli._common import StageBars, output_dir
     from bayesgrasp.experiments.ch7 import STAGES, budget_config, run_ch7
 
     out = output_dir(args.out)
@@ -104,20 +103,9 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
           f"grasps ({cfg.objects_seen}); {cfg.eval_scenes_seen} seen ({cfg.objects_seen}) and "
           f"{cfg.eval_scenes_unseen} unseen ({cfg.objects_unseen}) evaluation scenes, one attempt per row "
           f"each; seed {cfg.seed}; out {out}")
-    bars: dict[str, tqdm] = {}
-
-    def progress(stage: str, n: int, total: int) -> None:
-        if stage not in bars:
-            for b in bars.values():
-                b.close()  # one bar at a time: stages run in order
-            bars[stage] = tqdm(total=total, desc=stage, unit="scene" if stage.startswith(("data", "eval")) else "it",
-                               leave=True)
-        bars[stage].update(n)
-
     t0 = time.perf_counter()
-    results = run_ch7(cfg, out, stages=stages, progress=progress)
-    for b in bars.values():
-        b.close()
+    with StageBars(lambda stage: "scene" if stage.startswith(("data", "eval")) else "it") as progress:
+        results = run_ch7(cfg, out, stages=stages, progress=progress)
     if "report" in stages:
         from bayesgrasp.experiments.ch7.strategies import STRATEGIES
         from bayesgrasp.viz.study import plot_ch7_table
@@ -141,9 +129,8 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
     import time
 
     import torch
-    from tqdm import tqdm
 
-    from bayesgrasp.cli._common import output_dir
+    from bayesgrasp.cli._common import StageBars, output_dir
     from bayesgrasp.experiments.coverage import STAGES, budget_config, run_coverage
 
     out = output_dir(args.out)
@@ -175,19 +162,9 @@ def run_coverage_cli(args: argparse.Namespace) -> int:
           f"cells x {cfg.repeats} repeats ({cfg.n_grid_rows} lift tests), {cfg.n_train} training simulations, "
           f"{cfg.epochs} epochs, MLP {cfg.hidden}, BNRE lambda {cfg.lmbda:g}; {'fast' if cfg.fast_lift else 'full'} lift test; "
           f"seed {cfg.seed}; out {out}")
-    bars: dict[str, tqdm] = {}
-
-    def progress(stage: str, n: int, total: int) -> None:
-        if stage not in bars:
-            for b in bars.values():
-                b.close()
-            bars[stage] = tqdm(total=total, desc=stage, unit="epoch" if stage.startswith("train ") else "test")
-        bars[stage].update(n)
-
     t0 = time.perf_counter()
-    result = run_coverage(cfg, out, stages=stages, progress=progress)
-    for b in bars.values():
-        b.close()
+    with StageBars(lambda stage: "epoch" if stage.startswith("train ") else "test") as progress:
+        result = run_coverage(cfg, out, stages=stages, progress=progress)
     if "evaluate" in stages:
         from bayesgrasp.viz.coverage import plot_coverage_panels
 
