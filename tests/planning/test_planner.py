@@ -127,6 +127,21 @@ def test_alternatives_are_distinct_and_deterministic():
             assert far or turned
 
 
+def test_prior_weight_interpolates_between_the_mle_and_the_map():
+    post = analytic_posterior(4)
+    opts = dict(generator=3, n_success_samples=200, steps=20, n_alternatives=3)
+    mle = plan_posterior(post, objective="ratio", **opts)
+    assert [g.log_posterior for g in plan_posterior(post, prior_weight=0.0, **opts).grasps] == \
+        [g.log_posterior for g in mle.grasps]
+    assert [g.log_posterior for g in plan_posterior(post, prior_weight=1.0, **opts).grasps] == \
+        [g.log_posterior for g in plan_posterior(post, **opts).grasps]
+    half = plan_posterior(post, prior_weight=0.5, **opts)
+    for g in half.grasps:  # the reported objective is log r + 0.5 log p at the grasp
+        assert g.log_posterior == pytest.approx(g.log_ratio + 0.5 * g.log_prior, abs=1e-6)
+    with pytest.raises(ValueError, match="prior_weight"):
+        plan_posterior(post, prior_weight=1.5, **opts)
+
+
 def test_plan_validates_arguments():
     post = analytic_posterior(4)
     with pytest.raises(ValueError, match="k"):

@@ -226,14 +226,17 @@ def _distinct(points: torch.Tensor, dof: int, min_position: float, min_angle: fl
 
 
 class _SupportOnly:
-    """The prior's support as a flat density: 0 where the prior is > 0, -inf elsewhere (MLE)."""
+    """The prior's support as a flat density: 0 where the prior is > 0, -inf elsewhere (MLE);
+    with ``weight`` w > 0, w log p there instead (a tempered prior, p^w up to a constant)."""
 
-    def __init__(self, prior: Any) -> None:
+    def __init__(self, prior: Any, weight: float = 0.0) -> None:
         self.prior = prior
+        self.weight = float(weight)
 
     def log_prob(self, h: torch.Tensor) -> torch.Tensor:
         lp = self.prior.log_prob(h)
-        return torch.where(torch.isfinite(lp), torch.zeros_like(lp), lp)
+        inside = self.weight * lp if self.weight > 0 else torch.zeros_like(lp)
+        return torch.where(torch.isfinite(lp), inside, lp)
 
     def sample(self, sample_shape: Any = (), generator: Any = None) -> torch.Tensor:
         return self.prior.sample(sample_shape, generator=generator)
@@ -277,6 +280,7 @@ def plan_posterior(
     *,
     generator: SeedLike,
     objective: str = "posterior",
+    prior_weight: float = 1.0,
     n_prior: int = 1000,
     k: int = 10,
     steps: int = 25,
@@ -302,6 +306,11 @@ def plan_posterior(
         objective: ``"posterior"`` (MAP of p(h | S = 1, obs), default) or
             ``"ratio"`` (the seed's MLE baseline: argmax r(S = 1 | h, obs) over
             the prior's support, prior draws only as starting points).
+        prior_weight: with ``objective="posterior"``, the exponent w of the prior in the
+            optimised log r + w log p (default 1: the MAP; 0 is the ``"ratio"`` objective; in
+            between a tempered prior, docs/BENCHMARKS.md section 11.8).  The reported
+            ``log_posterior`` of each grasp is then that objective, and posterior samples, if
+            asked for, are drawn from the tempered density r p^w.
         n_prior, k, steps: prior draws, optimised starts, optimiser steps.  The
             defaults 1000 / 10 / 25 plan in about a quarter of the time of the seed's
             Ch. 10 recipe 1800 / 20 / 100; 1000 / 10 / 50 (the default before issue 16) had the
@@ -343,14 +352,20 @@ def plan_posterior(
         raise ValueError(f"k ({k}) must not exceed n_prior ({n_prior})")
     if objective not in ("posterior", "ratio"):
         raise ValueError(f"objective must be 'posterior' or 'ratio', got {objective!r}")
+    if isinstance(prior_weight, bool) or not isinstance(prior_weight, (int, float)) \
+            or not (math.isfinite(prior_weight) and 0.0 <= prior_weight <= 1.0):
+        raise ValueError(f"prior_weight must be a number in [0, 1], got {prior_weight!r}")
+    if objective == "ratio":
+        prior_weight = 0.0
     if posterior_sampler not in ("imh", "hmc"):
         raise ValueError(f"posterior_sampler must be 'imh' or 'hmc', got {posterior_sampler!r}")
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
     post = posterior.posterior
-    if objective == "ratio":
-        post = Posterior(_SupportOnly(posterior.prior), post.log_ratio, posterior.manifold, chunk_size=post.chunk_size)
+    if prior_weight != 1.0:
+        post = Posterior(_SupportOnly(posterior.prior, prior_weight), post.log_ratio, posterior.manifold,
+                         chunk_size=post.chunk_size)
 
     t = time.perf_counter()
     try:
@@ -360,7 +375,7 @@ def plan_posterior(
     with torch.no_grad():
         log_r1 = posterior.log_ratio(theta0, 1.0)
         # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
-        prior_values = log_r1 if objective == "ratio" else log_r1 + posterior.log_prior(theta0)
+        prior_values = log_r1 if prior_weight == 0.0 else log_r1 + prior_weight * posterior.log_prior(theta0)
     init = theta0[torch.topk(prior_values, k).indices]
     timing["init"] = time.perf_counter() - t
 
