@@ -191,6 +191,24 @@ def test_point_map_projects_back_to_its_pixels(side_view: tuple[np.ndarray, np.n
     assert np.allclose(z, depth[ok], atol=1e-5)
 
 
+def test_point_maps_of_two_cameras_do_not_share_cached_rays(side_view: tuple[np.ndarray, np.ndarray]) -> None:
+    # The rays are cached per (K, H, W): another K (or size) must give its own rays, and a
+    # repeated call the same points.
+    depth = side_view[0][::4, ::4].copy()
+    K4 = K.copy()
+    K4[:2] /= 4.0
+    K4b = K4.copy()
+    K4b[0, 0] *= 1.1
+    a1 = depth_to_point_map(depth, K4, T_SIDE)
+    b = depth_to_point_map(depth, K4b, T_SIDE)
+    a2 = depth_to_point_map(depth, K4, T_SIDE)
+    ok = np.isfinite(a1[..., 2])
+    assert np.array_equal(a1[ok], a2[ok]) and not np.allclose(a1[ok], b[ok])
+    small = depth_to_point_map(depth[:-1, :-1].copy(), K4, T_SIDE)
+    assert small.shape == (depth.shape[0] - 1, depth.shape[1] - 1, 3)
+    assert np.array_equal(small[ok[:-1, :-1]], a1[:-1, :-1][ok[:-1, :-1]])
+
+
 def test_torch_and_batched_match_numpy(side_view: tuple[np.ndarray, np.ndarray]) -> None:
     depth = side_view[0][::8, ::8].copy()
     K8 = K.copy()

@@ -62,6 +62,19 @@ def test_crop_keeps_exactly_the_points_inside() -> None:
         crop_box(p, (0.1, 0.0, 0.0), (0.0, 1.0, 1.0))
 
 
+def test_crop_of_float32_points_on_the_bounds_compares_in_float64() -> None:
+    # float32 coordinates next to the bounds: the axis-by-axis test must decide as the (N, 3)
+    # float64 comparison does (a bound rounded to float32 would keep or drop some of them).
+    lo, hi = np.array([0.02, 0.02, 0.055]), np.array([0.28, 0.28, 0.30])
+    near = np.concatenate([lo, hi]).astype(np.float32)
+    vals = np.stack([np.nextafter(near, np.float32(-1)), near, np.nextafter(near, np.float32(1))]).reshape(-1)
+    rng = np.random.default_rng(1)
+    p = rng.choice(vals, size=(4000, 3)).astype(np.float32)
+    kept, mask = crop_box(p, lo, hi)
+    inside = np.all((p.astype(np.float64) >= lo) & (p.astype(np.float64) <= hi), axis=1)
+    assert np.array_equal(mask, inside) and 0 < inside.sum() < len(p) and kept.dtype == np.float32
+
+
 def test_crop_and_known_table_leave_only_object_points(scene: tuple[np.ndarray, np.ndarray]) -> None:
     pts, ids = scene
     kept, mask = crop_box(pts)

@@ -10,6 +10,7 @@ import pytest
 from bayesgrasp.perception.depth import Box, Plane, depth_to_points, look_at, raycast_depth
 from bayesgrasp.perception.pointcloud import validate_cloud, voxel_downsample
 from bayesgrasp.perception.table import (
+    FAST_TABLE_FIT,
     correct_depth,
     detect_in_views,
     detect_objects,
@@ -89,6 +90,25 @@ def test_estimate_table_is_deterministic_and_validates():
         estimate_table(CLEAN, K, T_SIDE, table_normal=(0, 0, 0))
     with pytest.raises(ValueError, match="scale"):
         correct_depth(CLEAN, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_planners_fast_fit_agrees_with_the_full_fit(seed):
+    # Half resolution here, so the stride-2 fit sees ~1/4 of an already small table: a harder case
+    # than the benchmark's 640 x 480 view.
+    rng = np.random.default_rng(200 + seed)
+    k = float(rng.gamma(1000.0, 0.001))
+    noisy = _smooth_only(CLEAN_BOX * k, seed)
+    full = estimate_table(noisy, K, T_SIDE, rng=seed)
+    fast = estimate_table(noisy, K, T_SIDE, rng=seed, **FAST_TABLE_FIT)
+    assert not full.fallback and not fast.fallback
+    assert abs(fast.scale - full.scale) < 2e-4
+    assert abs(fast.offset - full.offset) < 2e-4 and fast.normal @ full.normal > math.cos(math.radians(0.2))
+    # Noise-free depth still snaps to the known table exactly.
+    clean = estimate_table(CLEAN_BOX, K, T_SIDE, **FAST_TABLE_FIT)
+    assert clean.scale == 1.0 and clean.offset == -0.05
+    with pytest.raises(ValueError, match="fit_stride"):
+        estimate_table(CLEAN, K, T_SIDE, fit_stride=0)
 
 
 def _detect(depth: np.ndarray):

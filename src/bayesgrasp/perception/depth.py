@@ -195,19 +195,35 @@ def validate_depth(depth: ArrayLike, *, units: Literal["m", "mm"] = "m", name: s
 # --------------------------------------------------------------------- projection
 
 
+#: Rays of the last few (K, H, W) seen: a camera's rays are the same for every frame it takes.
+_RAYS_CACHE: dict[tuple[bytes, int, int], torch.Tensor] = {}
+_RAYS_CACHE_SIZE = 8
+
+
 def _pixel_rays(K: torch.Tensor, height: int, width: int, dtype: torch.dtype) -> torch.Tensor:
-    """Camera-frame rays with z = 1 through every pixel centre: ``(*, H, W, 3)``."""
-    v, u = torch.meshgrid(
-        torch.arange(height, dtype=torch.float64), torch.arange(width, dtype=torch.float64), indexing="ij"
-    )
-    Kb = K.reshape(-1, 3, 3) if K.dim() == 3 else K[None]
-    fx, fy = Kb[:, 0, 0, None, None], Kb[:, 1, 1, None, None]
-    cx, cy, s = Kb[:, 0, 2, None, None], Kb[:, 1, 2, None, None], Kb[:, 0, 1, None, None]
-    y = (v - cy) / fy
-    x = (u - cx - s * y) / fx
-    rays = torch.stack([x, y, torch.ones_like(x)], dim=-1)
-    if K.dim() == 2:
-        rays = rays[0]
+    """Camera-frame rays with z = 1 through every pixel centre: ``(*, H, W, 3)``.
+
+    Computed in float64 and cached per (K, H, W) (a fresh copy is never needed: callers
+    only read the rays), then cast to ``dtype``.
+    """
+    Kd = K.detach().to(torch.float64).cpu().contiguous()
+    key = (Kd.numpy().tobytes() + bytes(str(tuple(Kd.shape)), "ascii"), int(height), int(width))
+    rays = _RAYS_CACHE.get(key)
+    if rays is None:
+        v, u = torch.meshgrid(
+            torch.arange(height, dtype=torch.float64), torch.arange(width, dtype=torch.float64), indexing="ij"
+        )
+        Kb = Kd.reshape(-1, 3, 3) if Kd.dim() == 3 else Kd[None]
+        fx, fy = Kb[:, 0, 0, None, None], Kb[:, 1, 1, None, None]
+        cx, cy, s = Kb[:, 0, 2, None, None], Kb[:, 1, 2, None, None], Kb[:, 0, 1, None, None]
+        y = (v - cy) / fy
+        x = (u - cx - s * y) / fx
+        rays = torch.stack([x, y, torch.ones_like(x)], dim=-1)
+        if Kd.dim() == 2:
+            rays = rays[0]
+        if len(_RAYS_CACHE) >= _RAYS_CACHE_SIZE:
+            _RAYS_CACHE.pop(next(iter(_RAYS_CACHE)))
+        _RAYS_CACHE[key] = rays
     return rays.to(dtype)
 
 

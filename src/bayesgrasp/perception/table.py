@@ -38,8 +38,9 @@ unit normals pointing up (towards the camera side of the table).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -56,6 +57,7 @@ from bayesgrasp.perception.pointcloud import (
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 __all__ = [
+    "FAST_TABLE_FIT",
     "ObjectDetection",
     "TableEstimate",
     "correct_depth",
@@ -143,6 +145,14 @@ def _known(normal: np.ndarray, height: float, camera: np.ndarray, n_inl: int, re
     )
 
 
+#: :func:`estimate_table` options of the planner's observations
+#: (:class:`~bayesgrasp.planning.observation.Observation`): the plane fitted to every second pixel
+#: of every second row and RANSAC on at most 5,000 of the candidates (the refinement still fits
+#: all of them).  On the benchmark's side view the fit costs a third of the full one and its
+#: height moves by ~1e-3 mm (docs/BENCHMARKS.md section 12.8, ``benchmarks/bench_table.py``).
+FAST_TABLE_FIT: Mapping[str, int] = MappingProxyType({"fit_stride": 2, "max_fit_points": 5_000})
+
+
 def estimate_table(
     depth: ArrayLike,
     K: ArrayLike,
@@ -161,6 +171,7 @@ def estimate_table(
     max_fit_points: int = 20_000,
     snap: float = 2e-4,
     point_map: np.ndarray | None = None,
+    fit_stride: int = 1,
 ) -> TableEstimate:
     """Fit the table plane of one depth view and the view's depth-scale factor ``k``.
 
@@ -186,6 +197,12 @@ def estimate_table(
             points bit for bit (a z-buffer fit is ~2e-5 off; dex's k has sd 3e-2).
         point_map: ``(H, W, 3)`` the view's :func:`~bayesgrasp.perception.depth.depth_to_point_map`
             if the caller already has it (saves back-projecting the image again).
+        fit_stride: the plane is fitted to every ``fit_stride``-th pixel of every
+            ``fit_stride``-th row (default 1: every pixel).  The planner's observations use
+            :data:`FAST_TABLE_FIT` (stride 2 and 5,000 RANSAC points: a quarter of the pixels,
+            still ~25,000 table points in the benchmark's 640 x 480 view, at a third of the
+            cost); the defaults are kept for the data generation configs, whose point clouds
+            the shipped models were trained on.
 
     Returns:
         :class:`TableEstimate` (``fallback`` set when a bound failed).
@@ -203,6 +220,8 @@ def estimate_table(
         raise ValueError(f"min_inliers must be an int >= 3, got {min_inliers!r}")
     if isinstance(max_fit_points, bool) or not isinstance(max_fit_points, (int, np.integer)) or max_fit_points < 3:
         raise ValueError(f"max_fit_points must be an int >= 3, got {max_fit_points!r}")
+    if isinstance(fit_stride, bool) or not isinstance(fit_stride, (int, np.integer)) or fit_stride < 1:
+        raise ValueError(f"fit_stride must be an int >= 1, got {fit_stride!r}")
     _check_positive(threshold, "threshold")
     T = check_transform(T_world_camera).numpy()
     if T.ndim != 2:
@@ -223,6 +242,8 @@ def estimate_table(
     if not (np.isfinite(d) & (d > 0)).any():
         return _known(n_t, table_height, c, 0, "no_valid_pixel")
     pmap = depth_to_point_map(d, K, T) if point_map is None else point_map
+    if fit_stride > 1:
+        pmap = pmap[::fit_stride, ::fit_stride]
     p = pmap.reshape(-1, 3)
     p = p[np.isfinite(p[:, 2])].astype(np.float64)
     # Each point's implied scale if it lay on the known table; the table's points share one k.
