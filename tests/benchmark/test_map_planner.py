@@ -156,7 +156,8 @@ def test_map6_fast_plans_through_its_head_and_refuses_another_model(model6, mode
     out = planner(thin_box_observation)
     assert isinstance(out, PlannerOutput) and 1 <= len(out) <= 4 and out.scores[0] == 1.0
     assert all(g.planner == "map6-fast" for g in out.grasps)
-    assert "head" in planner.last_plan.timing and planner.last_plan.prior_values.shape == (16,)
+    # the head's 16 proposals and the 256 prior draws of p(S = 1 | obs), all candidate starts
+    assert "head" in planner.last_plan.timing and planner.last_plan.prior_values.shape == (16 + 256,)
     # The same seed, the same grasps.
     again = MAPPlanner(model6, seed=0, amortised=head, steps=2, n_cells=8, k=4)(thin_box_observation)
     assert np.allclose(_positions(out), _positions(again))

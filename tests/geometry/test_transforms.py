@@ -155,3 +155,32 @@ def test_look_at_degenerate_case_uses_world_y_and_never_fails():
     assert side[2, 1] < 0
     with pytest.raises(ValueError, match="3 finite"):
         look_at((0, 0, np.nan), (0, 0, 0))
+
+
+def _matrix_entry_by_entry(quat_xyzw: torch.Tensor) -> torch.Tensor:
+    q = quat_xyzw / torch.linalg.vector_norm(quat_xyzw, dim=-1, keepdim=True)
+    x, y, z, w = q.unbind(-1)
+    rows = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
+    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_quat_to_matrix_is_bit_identical_to_the_entry_formula(dtype: torch.dtype) -> None:
+    # The table product must reproduce the textbook entries exactly (training features and
+    # data generation depend on these bits), for unit and unnormalised inputs, any batch shape.
+    g = torch.Generator().manual_seed(3)
+    for shape in ((20000, 4), (3, 5, 4), (4,), (0, 4)):
+        q = 3.0 * torch.randn(*shape, dtype=dtype, generator=g) + 0.01
+        out = quat_xyzw_to_matrix(q)
+        assert out.shape == (*shape[:-1], 3, 3) and out.dtype == dtype
+        assert torch.equal(out, _matrix_entry_by_entry(q))
+    # Gradients agree with the entry formula's (to round-off).
+    q = torch.randn(6, 4, dtype=torch.float64, generator=g, requires_grad=True)
+    w = torch.randn(6, 3, 3, dtype=torch.float64, generator=g)
+    (g1,) = torch.autograd.grad((quat_xyzw_to_matrix(q) * w).sum(), q)
+    (g2,) = torch.autograd.grad((_matrix_entry_by_entry(q) * w).sum(), q)
+    torch.testing.assert_close(g1, g2, rtol=1e-12, atol=1e-12)

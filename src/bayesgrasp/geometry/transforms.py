@@ -204,20 +204,43 @@ def _check_quat(q: torch.Tensor, name: str) -> torch.Tensor:
     return q
 
 
+def _quat_products_to_matrix(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(16, 9): vec(q q^T) @ this + vec(I) = vec(R(q)) for a unit q = (x, y, z, w) (cached per dtype/device)."""
+    key = (dtype, device)
+    table = _QUAT_TABLE.get(key)
+    if table is None:
+        a = torch.zeros(16, 9, dtype=torch.float64)
+        x, y, z, w = range(4)
+        for r, terms in enumerate((
+            ((y, y, -2), (z, z, -2)), ((x, y, 2), (w, z, -2)), ((x, z, 2), (w, y, 2)),
+            ((x, y, 2), (w, z, 2)), ((x, x, -2), (z, z, -2)), ((y, z, 2), (w, x, -2)),
+            ((x, z, 2), (w, y, -2)), ((y, z, 2), (w, x, 2)), ((x, x, -2), (y, y, -2)),
+        )):
+            for i, j, c in terms:
+                a[4 * i + j, r] = c
+        table = _QUAT_TABLE[key] = a.to(dtype=dtype, device=device)
+    return table
+
+
+_QUAT_TABLE: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+
+
 def quat_xyzw_to_matrix(quat_xyzw: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix ``(*, 3, 3)`` of ``quat_xyzw`` ``(*, 4)`` (normalised first)."""
+    """Rotation matrix ``(*, 3, 3)`` of ``quat_xyzw`` ``(*, 4)`` (normalised first).
+
+    Entry by entry ``1 - 2 (y^2 + z^2)``, ``2 (x y - w z)``, ...: computed as one product of the
+    16 pairwise products q_i q_j with a constant (16, 9) table of 0 / +-2, plus the identity.
+    Scaling by 2 and adding zeros are exact, so the values are bit for bit those of the
+    entry-by-entry formula (checked on 10^6 quaternions in float32 and float64), with a
+    handful of autograd nodes instead of ~30 (the MAP optimiser's gradient passes, issue 16).
+    """
     _check_quat(quat_xyzw, "quat_xyzw")
     q = quat_xyzw / torch.linalg.vector_norm(quat_xyzw, dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    rows = [
-        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+    lead = q.shape[:-1]
+    qq = (q.unsqueeze(-1) * q.unsqueeze(-2)).reshape(-1, 16)
+    eye = torch.eye(3, dtype=q.dtype, device=q.device).reshape(9)
+    # mm, then the identity: added after the sum (addmm may start its sum at the identity).
+    return (qq @ _quat_products_to_matrix(q.dtype, q.device) + eye).reshape(*lead, 3, 3)
 
 
 def matrix_to_quat_xyzw(matrix: torch.Tensor, *, atol: float = 1e-3) -> torch.Tensor:

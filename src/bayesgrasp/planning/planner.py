@@ -136,7 +136,8 @@ class GraspPlan:
         map_result: the optimiser's full output (all k starts).
         prior_values: (n_prior,) log posterior of every prior sample drawn
             for initialisation (the plan's best value is >= their max); of an amortised plan
-            (:func:`plan_amortised`), the (2 n_cells,) log posterior of the head's proposals.
+            (:func:`plan_amortised`), the log posterior of its candidate starts: the head's
+            2 n_cells proposals, then (``prior_starts``) its prior draws.
         success_rate: the p(S = 1 | obs) estimate used.
         samples: (n, D) posterior samples (``posterior_sampler``: IMH or HMC), or None.
         hmc: the output of HMC when it drew the samples, else None.
@@ -429,6 +430,7 @@ def plan_amortised(
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
     n_success_samples: int = 256,
+    prior_starts: bool = True,
     extra_timing: dict[str, float] | None = None,
 ) -> GraspPlan:
     """Amortised MAP: the head's ranked proposals, scored by the posterior, optionally refined.
@@ -437,14 +439,15 @@ def plan_amortised(
        computed when the posterior was assembled): the ``n_cells`` best cells, each as a grasp and
        its turn by pi about the approach axis (``2 n_cells`` proposals,
        :meth:`~bayesgrasp.planning.amortised.AmortisedHead.propose`);
-    2. their log posterior in one gradient-free batch; the ``k`` best are kept;
+    2. their log posterior in one gradient-free batch; the ``k`` best of them and of the
+       ``n_success_samples`` prior draws drawn for p(S = 1 | obs) (``prior_starts``) are kept;
     3. ``steps`` optimiser steps from those (:func:`~bayesgrasp.inference.map.find_map`, the full
        planner's Riemannian Adam; 0: none), every start keeping the best point it has seen;
     4. ranked, distinct grasps as in :func:`plan_posterior`.
 
     The head must have been distilled from the model of ``posterior`` (:func:`plan` checks this;
-    here the caller is responsible). ``GraspPlan.prior_values`` holds the proposals' log posterior
-    (no prior draws are used for initialisation).
+    here the caller is responsible). ``GraspPlan.prior_values`` holds the candidates' log posterior
+    (the head's proposals first, then the prior draws when ``prior_starts``).
 
     Args:
         posterior: the grasp posterior of one observation, built by
@@ -457,6 +460,10 @@ def plan_amortised(
         n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
             estimate (success probabilities are then NaN; an unlabelled model's given rate is used
             without draws either way).
+        prior_starts: let those prior draws compete with the head's proposals for the ``k``
+            starts (default True: a mode the head's shortlist misses can still be found, at the
+            cost of one prior pass on the draws; False: the head's proposals only, as before
+            issue 16's second step, docs/BENCHMARKS.md section 12.8).
 
     Raises:
         TypeError: not a GraspPosterior / AmortisedHead, or a posterior without planes.
@@ -478,6 +485,8 @@ def plan_amortised(
         raise ValueError(f"n_cells ({n_cells}) must not exceed the head's {head.n_cells} cells")
     if k > 2 * n_cells:
         raise ValueError(f"k ({k}) must not exceed the 2 n_cells = {2 * n_cells} proposals")
+    if not isinstance(prior_starts, bool):
+        raise TypeError(f"prior_starts must be a bool, got {prior_starts!r}")
     if n_success_samples == 1:
         raise ValueError("n_success_samples must be 0 or >= 2")
     if method not in ("adam", "gd"):
@@ -499,19 +508,34 @@ def plan_amortised(
     if not bool(torch.isfinite(values).any()):
         raise EmptyObservationError("nothing to grasp: every proposal of the amortised head has zero posterior density",
                                     reason="no_occupancy")
-    init = proposals[torch.topk(values, k).indices]
     timing["init"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    draws = draw_values = None
     if n_success_samples == 0 or not posterior.labelled:
         rate = float(posterior.success_rate) if posterior.success_rate is not None else float("nan")
         success = SuccessRateEstimate(rate, float("nan"), float("nan"), 0)
     else:
+        # The prior draws of p(S = 1 | obs) (the same draws estimate_success_rate(n, generator=g)
+        # would take) also compete as starts: their log posterior costs one prior pass more.
         try:
-            success = posterior.estimate_success_rate(n_success_samples, generator=g)
+            draws = post.sample_prior(n_success_samples, generator=g)
         except PriorExhaustedError as err:
             raise prior_exhausted(err) from err
+        with torch.no_grad():
+            log_r1 = posterior.log_ratio(draws, 1.0)
+            if prior_starts:
+                draw_values = (log_r1 + posterior.log_prior(draws)).to(torch.float64)
+        success = posterior.estimate_success_rate(samples=draws, log_r1=log_r1)
     timing["success_rate"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    candidates, candidate_values = proposals, values
+    if draw_values is not None:
+        candidates = torch.cat([proposals, draws.to(proposals.dtype)])
+        candidate_values = torch.cat([values, draw_values])
+    init = candidates[torch.topk(candidate_values, min(k, candidates.shape[0])).indices]
+    timing["init"] += time.perf_counter() - t
 
     t = time.perf_counter()
     result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes)
@@ -519,7 +543,7 @@ def plan_amortised(
 
     grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
     timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
-    return GraspPlan(grasps, result, values, success, None, None, timing, posterior.dof, posterior)
+    return GraspPlan(grasps, result, candidate_values, success, None, None, timing, posterior.dof, posterior)
 
 
 def plan(
