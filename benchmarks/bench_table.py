@@ -9,7 +9,10 @@ mode, side view, dex noise seeded by the scene index, so the true k is known) th
 - how often a lone object (each object of the scene with the others removed) is judged empty by
   the earlier rule (fewer than 10 points above the known table + 5 mm) and by the present one
   (``planning.Observation.is_empty``: a cluster standing >= 1 cm above the fitted table);
-- how often an empty table is judged non-empty by each rule (table points taken for matter).
+- how often an empty table is judged non-empty by each rule (table points taken for matter);
+- the same height error of the planner's fast fit (``perception.table.FAST_TABLE_FIT``: every
+  second pixel, RANSAC on 5,000 candidates; ``Observation`` uses it, so the "now" judgments
+  above are the fast fit's) and the thread CPU time of each fit (issue 16).
 
 Run:  python benchmarks/bench_table.py --scenes 50       (about 5 minutes on one core)
 """
@@ -17,6 +20,7 @@ Run:  python benchmarks/bench_table.py --scenes 50       (about 5 minutes on one
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 
@@ -24,7 +28,7 @@ from _common import cpu_name  # benchmarks/ is on sys.path when run as a script
 from bayesgrasp.benchmark.planner import Observation
 from bayesgrasp.benchmark.rounds import scene_seed
 from bayesgrasp.perception import crop_box, depth_to_points
-from bayesgrasp.perception.table import estimate_table
+from bayesgrasp.perception.table import FAST_TABLE_FIT, estimate_table
 from bayesgrasp.sim import World, generate_scene, get_object_set, render
 from bayesgrasp.sim.camera import CameraIntrinsics, side_view
 from bayesgrasp.sim.noise import dex
@@ -45,6 +49,7 @@ def main() -> int:
     intr, T = CameraIntrinsics.benchmark(), side_view()
     cz = float(T[2, 3])
     h_known, h_fit, k_err = [], [], []
+    h_fast, t_full, t_fast = [], [], []
     lone = {"old": 0, "new": 0, "n": 0}
     empty = {"old": 0, "new": 0, "n": 0}
     for s in range(args.scenes):
@@ -53,7 +58,14 @@ def main() -> int:
         with World() as world:
             generate_scene("packed", scene_seed(0, s), objects, mode="eval", world=world)
             depth = dex(render(world, intr, T).depth, np.random.default_rng(noise_seed))
-            est = estimate_table(np.where(depth > 0, depth, np.nan), intr.K, T)
+            d_nan = np.where(depth > 0, depth, np.nan)
+            t0 = time.thread_time()
+            est = estimate_table(d_nan, intr.K, T)
+            t1 = time.thread_time()
+            fast = estimate_table(d_nan, intr.K, T, **FAST_TABLE_FIT)
+            t_full.append(t1 - t0)
+            t_fast.append(time.thread_time() - t1)
+            h_fast.append(abs(fast.scale - k_true) / k_true * (cz - 0.05))
             h_known.append(abs(k_true - 1.0) * (cz - 0.05))
             h_fit.append(abs(est.scale - k_true) / k_true * (cz - 0.05))
             k_err.append(abs(est.scale - k_true) / k_true)
@@ -82,6 +94,11 @@ def main() -> int:
     print(f"| depth-scale error | - | median {100 * np.median(k_err):.3f} %, max {100 * np.max(k_err):.3f} % |")
     print(f"| lone object judged empty | {lone['old']} / {lone['n']} | {lone['new']} / {lone['n']} |")
     print(f"| empty table judged non-empty | {empty['old']} / {empty['n']} | {empty['new']} / {empty['n']} |")
+    print()
+    print("| table fit | table-height error | thread CPU per fit (median) |")
+    print("|---|---|---:|")
+    print(f"| every pixel (estimate_table's default; the data configs) | {mm(h_fit)} | {1000 * np.median(t_full):.1f} ms |")
+    print(f"| FAST_TABLE_FIT (the planner's observations) | {mm(h_fast)} | {1000 * np.median(t_fast):.1f} ms |")
     return 0
 
 
