@@ -53,3 +53,29 @@ def check_positive(value: float | torch.Tensor, name: str) -> None:
     t = torch.as_tensor(value)
     if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+
+
+def broadcast_shapes(*shapes: Sequence[int]) -> torch.Size:
+    """The broadcast of integer shapes, as ``torch.broadcast_shapes``; RuntimeError when they do not broadcast.
+
+    Plain Python on purpose: ``torch.broadcast_shapes`` goes through ``torch._refs`` (30-100 us a
+    call here, and its first call imports sympy, ~0.5 s), a cost the MAP optimiser paid several
+    times per step (docs/BENCHMARKS.md section 12.8).
+    """
+    ndim = max((len(s) for s in shapes), default=0)
+    out = [1] * ndim
+    for shape in shapes:
+        offset = ndim - len(shape)
+        for i, size in enumerate(shape):
+            size = int(size)
+            if size < 0:
+                raise RuntimeError(f"broadcast_shapes: negative size in {tuple(shape)}")
+            j = offset + i
+            if size == 1 or size == out[j]:
+                continue
+            if out[j] != 1:
+                raise RuntimeError(
+                    f"Shape mismatch: objects cannot be broadcast to a single shape: {[tuple(s) for s in shapes]}"
+                )
+            out[j] = size
+    return torch.Size(out)

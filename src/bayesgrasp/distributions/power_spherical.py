@@ -20,7 +20,7 @@ import math
 import torch
 from torch.distributions import Distribution, constraints
 
-from bayesgrasp._checks import check_finite, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_tensor
 from bayesgrasp.distributions.uniform import (
     _as_sample_shape,
     _check_point,
@@ -95,7 +95,7 @@ class PowerSpherical(Distribution):
         loc = _check_loc(loc)
         scale = _check_scale(scale, loc)
         try:
-            batch_shape = torch.broadcast_shapes(loc.shape[:-1], scale.shape)
+            batch_shape = broadcast_shapes(loc.shape[:-1], scale.shape)
         except RuntimeError as exc:
             raise ValueError(
                 f"scale {tuple(scale.shape)} does not broadcast with loc batch shape "

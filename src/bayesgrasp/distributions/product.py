@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from torch.distributions import Distribution, constraints
 
-from bayesgrasp._checks import check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_last_dim, check_tensor
 from bayesgrasp.distributions.uniform import _as_sample_shape, _resolve_generator
 from bayesgrasp.rng import SeedLike
 
@@ -55,7 +55,7 @@ class ProductDistribution(Distribution):
                 )
         sizes = [int(p.event_shape[0]) for p in parts]
         try:
-            batch_shape = torch.broadcast_shapes(*(p.batch_shape for p in parts))
+            batch_shape = broadcast_shapes(*(p.batch_shape for p in parts))
         except RuntimeError as exc:
             raise ValueError(
                 "parts have batch shapes that do not broadcast: "

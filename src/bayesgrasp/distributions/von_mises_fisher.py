@@ -26,6 +26,7 @@ import scipy.special
 import torch
 from torch.distributions import Distribution, constraints
 
+from bayesgrasp._checks import broadcast_shapes
 from bayesgrasp.distributions.power_spherical import _check_loc, _check_scale
 from bayesgrasp.distributions.uniform import (
     _as_sample_shape,
@@ -139,7 +140,7 @@ class VonMisesFisher(Distribution):
         loc = _check_loc(loc)
         kappa = _check_scale(concentration, loc, "concentration")
         try:
-            batch_shape = torch.broadcast_shapes(loc.shape[:-1], kappa.shape)
+            batch_shape = broadcast_shapes(loc.shape[:-1], kappa.shape)
         except RuntimeError as exc:
             raise ValueError(
                 f"concentration {tuple(kappa.shape)} does not broadcast with loc batch "

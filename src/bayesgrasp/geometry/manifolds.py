@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import torch
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
@@ -102,7 +102,7 @@ class Manifold(ABC):
         check_last_dim(u, self.ambient_dim, name)
         check_finite(u, name)
         try:
-            torch.broadcast_shapes(x.shape, u.shape)
+            broadcast_shapes(x.shape, u.shape)
         except RuntimeError as exc:
             raise ValueError(
                 f"{name} with shape {tuple(u.shape)} does not broadcast against x "
@@ -201,7 +201,7 @@ class Euclidean(Manifold):
         return x
 
     def proju(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return torch.broadcast_to(u, torch.broadcast_shapes(x.shape, u.shape))
+        return torch.broadcast_to(u, broadcast_shapes(x.shape, u.shape))
 
     def expmap(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return x + u
@@ -216,7 +216,7 @@ class Euclidean(Manifold):
         return torch.linalg.vector_norm(y - x, dim=-1)
 
     def transp(self, x: torch.Tensor, y: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        return torch.broadcast_to(v, torch.broadcast_shapes(x.shape, y.shape, v.shape))
+        return torch.broadcast_to(v, broadcast_shapes(x.shape, y.shape, v.shape))
 
     def random(
         self,
@@ -392,7 +392,7 @@ class Product(Manifold):
             raise ValueError(f"parts must hold {len(self.factors)} tensors, got {len(parts)}")
         for i, (p, f) in enumerate(zip(parts, self.factors)):
             check_last_dim(p, f.ambient_dim, f"parts[{i}]")
-        shape = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
+        shape = broadcast_shapes(*(p.shape[:-1] for p in parts))
         return torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], dim=-1)
 
     def _map(self, fn: str, *tensors: torch.Tensor) -> torch.Tensor:
@@ -404,7 +404,7 @@ class Product(Manifold):
     def _stack(self, fn: str, *tensors: torch.Tensor) -> torch.Tensor:
         split = [[t[..., s] for s in self.slices] for t in tensors]
         vals = [getattr(f, fn)(*(sp[i] for sp in split)) for i, f in enumerate(self.factors)]
-        shape = torch.broadcast_shapes(*(v.shape for v in vals))
+        shape = broadcast_shapes(*(v.shape for v in vals))
         return torch.stack([v.expand(shape) for v in vals], dim=-1)
 
     def _check_on_manifold(self, x: torch.Tensor, name: str) -> None:

@@ -26,7 +26,7 @@ import math
 
 import torch
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
 from bayesgrasp.geometry.transforms import _check_quat, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 __all__ = [
@@ -86,7 +86,7 @@ def quat_xyzw_rotate(quat_xyzw: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     check_tensor(v, "v")
     check_last_dim(v, 3, "v")
     u, w = quat_xyzw[..., :3], quat_xyzw[..., 3:]
-    t = 2.0 * torch.linalg.cross(u.expand(torch.broadcast_shapes(u.shape, v.shape)), v)
+    t = 2.0 * torch.linalg.cross(u.expand(broadcast_shapes(u.shape, v.shape)), v)
     return v + w * t + torch.linalg.cross(u.expand(t.shape), t)
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
 from bayesgrasp.rng import SeedLike, torch_generator
 from bayesgrasp.models.checkpoint import (
     module_from_config,
@@ -174,7 +174,7 @@ class RatioEstimator(nn.Module):
         check_tensor(x_embedded, "x_embedded")
         check_last_dim(x_embedded, self.x_embedded_features, "x_embedded")
         try:
-            torch.broadcast_shapes(theta.shape[:-1], x_embedded.shape[:-1])
+            broadcast_shapes(theta.shape[:-1], x_embedded.shape[:-1])
         except RuntimeError as err:
             raise ValueError(
                 f"theta batch shape {tuple(theta.shape[:-1])} does not broadcast with "

@@ -48,7 +48,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
 from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET, grasp_point
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import register_checkpointable
@@ -94,7 +94,7 @@ def _grouped_by_observation(
     """
     a, b = theta.shape[:-1], x_embedded.shape[:-1]
     try:
-        shape = torch.broadcast_shapes(a, b)
+        shape = broadcast_shapes(a, b)
     except RuntimeError as err:
         raise ValueError(f"theta batch shape {tuple(a)} does not broadcast with x batch shape {tuple(b)}") from err
     n_obs = math.prod(b)

@@ -37,7 +37,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from bayesgrasp._checks import check_finite, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_tensor
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.rng import SeedLike, torch_generator
@@ -224,7 +224,7 @@ class _ObservationRatio(nn.Module):
         """log r for h (*a, 8) and embedded observations (*b, E) -> broadcast(*a, *b)."""
         t = self.encoding(theta)
         e = x_embedded.to(t.dtype)
-        batch = torch.broadcast_shapes(t.shape[:-1], e.shape[:-1])
+        batch = broadcast_shapes(t.shape[:-1], e.shape[:-1])
         t = t.expand(*batch, t.shape[-1])
         e = e.expand(*batch, e.shape[-1])
         return self.head(torch.cat([t, e], dim=-1)).squeeze(-1)
