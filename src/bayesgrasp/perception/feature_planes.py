@@ -142,7 +142,9 @@ class FeaturePlanes:
         flat = grid.reshape(batch, -1, 1, 3)
         out = 0
         for name, (w_axis, h_axis) in PLANE_AXES.items():
-            uv = flat[..., [w_axis, h_axis]]
+            # The plane's two coordinates (a copy, as list indexing made, without building an
+            # index tensor from a Python list on every call).
+            uv = torch.stack((flat[..., w_axis], flat[..., h_axis]), dim=-1)
             sampled = F.grid_sample(
                 getattr(self, name), uv, mode="bilinear", padding_mode="border", align_corners=False
             )  # (B, C, P, 1)
