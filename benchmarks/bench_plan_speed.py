@@ -13,7 +13,9 @@ both see the same load on a busy machine. Report ratios, not absolute times,
 when the machine is shared.
 
 Per DoF it prints the median total planning time (``GraspPlan.timing["total"]``,
-which includes the point cloud and the encoding) of each tree, the median of
+which includes the point cloud and the encoding) of each tree, the median thread CPU time of the
+whole ``plan`` call (``time.thread_time``: what other processes on a shared machine do not
+inflate), the median of
 the per-scene ratios old / new, the median of every stage, and whether the
 two trees planned the same grasps (max |h_old - h_new| of the best grasp over
 the scenes, and on how many scenes the starts ranked in the same order), so
@@ -41,7 +43,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 SRC = HERE.parent / "src"
-STAGES = ("posterior", "init", "optimise", "total")
+STAGES = ("posterior", "init", "optimise", "total", "thread_cpu")
 
 
 def make_observations(n: int, bench_seed: int) -> list[Any]:
@@ -101,11 +103,11 @@ def worker(obs_path: str, dof: int) -> None:
     print(json.dumps({"ready": True}), flush=True)
     for line in sys.stdin:
         i = int(line)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         result = plan(observations[i], model, generator=i)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.thread_time() - c
         print(json.dumps({
-            "wall": wall, "timing": result.timing,
+            "wall": wall, "timing": {**result.timing, "thread_cpu": cpu},
             "h": result.best.h.tolist(), "start_index": result.map_result.start_index.tolist(),
         }), flush=True)
 
