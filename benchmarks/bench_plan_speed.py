@@ -15,7 +15,7 @@ when the machine is shared.
 Per DoF it prints the median total planning time (``GraspPlan.timing["total"]``,
 which includes the point cloud and the encoding) of each tree, the median thread CPU time of the
 whole ``plan`` call (``time.thread_time``: what other processes on a shared machine do not
-inflate), the median of
+inflate), the thread CPU of each worker's first (warm-up, untimed otherwise) plan, the median of
 the per-scene ratios old / new, the median of every stage, and whether the
 two trees planned the same grasps (max |h_old - h_new| of the best grasp over
 the scenes, and on how many scenes the starts ranked in the same order), so
@@ -99,8 +99,9 @@ def worker(obs_path: str, dof: int) -> None:
 
     observations = [planning_observation_from(a) for a in pickle.loads(Path(obs_path).read_bytes())]
     model = load_default_grasp_model(dof)
-    plan(observations[0], model, generator=0)  # warm-up
-    print(json.dumps({"ready": True}), flush=True)
+    c = time.thread_time()
+    plan(observations[0], model, generator=0)  # warm-up: the first plan of a process (lazy imports, first kernels)
+    print(json.dumps({"ready": True, "first_plan_cpu": time.thread_time() - c}), flush=True)
     for line in sys.stdin:
         i = int(line)
         t, c = time.perf_counter(), time.thread_time()
@@ -117,7 +118,9 @@ class Worker:
         env = dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         self.proc = subprocess.Popen([sys.executable, __file__, "--worker", obs_path, "--dof", str(dof)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
-        assert json.loads(self._read())["ready"]
+        ready = json.loads(self._read())
+        assert ready["ready"]
+        self.first_plan_cpu = float(ready.get("first_plan_cpu", float("nan")))
 
     def _read(self) -> str:
         assert self.proc.stdout is not None
@@ -178,10 +181,12 @@ def main() -> None:
         same_rank = sum(o["start_index"] == n["start_index"] for o, n in zip(res["old"], res["new"]))
         same_best = sum(o["start_index"][0] == n["start_index"][0] for o, n in zip(res["old"], res["new"]))
         close = sum(float(np.abs(np.subtract(o["h"], n["h"])).max()) < 1e-4 for o, n in zip(res["old"], res["new"]))
+        first = {name: w.first_plan_cpu for name, w in trees.items()}
         summary["dofs"][dof] = {"median": med, "ratio_of_medians": med["old"]["total"] / med["new"]["total"],
+                                "first_plan_cpu": first,
                                 "median_ratio": statistics.median(ratios), "max_dh_best": dh,
                                 "same_rank_order": same_rank, "same_best_start": same_best, "best_h_within_1e-4": close}
-        rows.append((dof, med, statistics.median(ratios), dh, same_rank, same_best, close))
+        rows.append((dof, med, statistics.median(ratios), dh, same_rank, same_best, close, first))
     print("\n| DoF | stage | old median (s) | new median (s) | old / new |")
     print("|---|---|---:|---:|---:|")
     for dof, med, *_ in rows:
@@ -191,9 +196,13 @@ def main() -> None:
     print("\n| DoF | scenes | median of per-scene ratios old / new (total) | max abs diff of best h "
           "| best h within 1e-4 | same best start | same rank order of all starts |")
     print("|---|---:|---:|---:|---:|---:|---:|")
-    for dof, _, ratio, dh, same, best, close in rows:
+    for dof, _, ratio, dh, same, best, close, _first in rows:
         print(f"| {dof} | {args.scenes} | {ratio:.2f} | {dh:.2e} | {close} / {args.scenes} | {best} / {args.scenes} "
               f"| {same} / {args.scenes} |")
+    print("\n| DoF | first plan of a process, thread CPU (s): old | new |")
+    print("|---|---:|---:|")
+    for dof, *_, first in rows:
+        print(f"| {dof} | {first['old']:.3f} | {first['new']:.3f} |")
     os.unlink(fh.name)
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))
