@@ -539,7 +539,12 @@ def plan(
     A three-finger :class:`~bayesgrasp.planning.multifinger.MultiFingerModel` (the seed's Ch. 7,
     ``bayesgrasp.models.load_default_three_finger_model()``) is planned by
     :func:`~bayesgrasp.planning.multifinger.plan_multifinger` instead (options ``n_prior``,
-    ``cg_steps``), which returns a :class:`~bayesgrasp.planning.multifinger.HandPlan`.
+    ``cg_steps``), which returns a :class:`~bayesgrasp.planning.multifinger.HandPlan`; a
+    :class:`~bayesgrasp.planning.scene6.Scene6Model` (the seed's Ch. 8,
+    ``bayesgrasp.models.load_default_scene6_model()``) by
+    :func:`~bayesgrasp.planning.scene6.plan_scene6` (a TSDF from the observation's views; options
+    ``n_prior``, ``steps``, ``n_starts``, ``use_prior``), which returns a
+    :class:`~bayesgrasp.planning.scene6.Scene6Plan`.
 
     Args:
         observation: depth view(s) + K + T_world_camera, or an (N, 3) point
@@ -584,9 +589,12 @@ def plan(
         AmortisedModelMismatchError: ``amortised`` was distilled from another model (a ValueError).
     """
     from bayesgrasp.planning.multifinger import MultiFingerModel, plan_multifinger
+    from bayesgrasp.planning.scene6 import Scene6Model, plan_scene6
 
     if isinstance(model, MultiFingerModel):
         return plan_multifinger(observation, model, generator=generator, **options)
+    if isinstance(model, Scene6Model):
+        return plan_scene6(observation, model, generator=generator, **options)
     if isinstance(observation, (np.ndarray, torch.Tensor)):
         observation = check_point_cloud(observation)
     elif not isinstance(observation, Observation):
