@@ -6,6 +6,11 @@ Table 1 on seen and unseen objects, and writes ``DIR/table.md``,
 ``DIR/results.json`` and ``DIR/table1.png``.  It resumes: run it again and the
 kept stages are skipped.
 
+``bayesgrasp study ch8 --out DIR [--budget tiny|reduced|full]`` is the seed's Ch. 8
+(scene-conditioned 6-DoF grasping of one object from a TSDF, the Panda hand): data,
+the 3D-CNN ratio ensemble, MAP against MLE on seen and unseen objects, and
+``DIR/table.md``, ``DIR/results.json``, ``DIR/ch8.png``; resumable the same way.
+
 ``bayesgrasp study coverage --out DIR [--budget tiny|reduced]`` is the expected
 coverage of learned grasp posteriors (NRE and balanced NRE) against a
 posterior computed by brute force in the simulator (issue 15): it writes
@@ -22,7 +27,7 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "study",
-        help="regenerate the seed's single-object studies (ch7: multi-fingered grasping)",
+        help="regenerate the seed's single-object studies (ch7: multi-fingered grasping; ch8: scene-conditioned 6-DoF)",
         description="Regenerate a study of the seed end to end: data, training, evaluation, table and figure. "
         "Resumable: each stage's output is kept in --out and skipped when present and valid.",
     )
@@ -47,6 +52,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also write the trained three-finger planner (MultiFingerModel) as STEM.pt + STEM.json, "
                    "usable with bayesgrasp.planning.plan()")
     c.set_defaults(func=run_ch7_cli)
+    e = studies.add_parser(
+        "ch8",
+        help="Ch. 8: one object anywhere on the table, a TSDF, 6-DoF Panda grasps, MAP vs MLE",
+        description="Ch. 8: a single object anywhere on the table, a 40^3 TSDF from a short view trajectory, "
+        "the box-conditioned position prior and the 20-mode orientation prior (kappa 8), an ensemble of 4 "
+        "3D-CNN ratios; MAP and MLE by 300 steps of Riemannian gradient ascent, up to 3 replans.",
+    )
+    e.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
+    e.add_argument("--budget", choices=("tiny", "reduced", "full"), default="reduced",
+                   help="reduced (default: 600 training scenes, 200 seen + 100 unseen evaluation scenes; CPU time "
+                   "in docs/BENCHMARKS.md), full (1,000 scenes per set, estimated), tiny (a smoke test)")
+    e.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    e.add_argument("--eval-scenes", type=int, default=None,
+                   help="override the evaluation scenes per set (= attempts per row)")
+    e.add_argument("--stages", default="data,train,eval,report",
+                   help="comma-separated stages to run (default all: data,train,eval,report)")
+    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    e.add_argument("--ship", type=Path, default=None, metavar="STEM",
+                   help="also write the trained planner (Scene6Model) as STEM.pt + STEM.json, usable with "
+                   "bayesgrasp.planning.plan()")
+    e.set_defaults(func=run_ch8_cli)
     v = studies.add_parser(
         "coverage",
         help="expected coverage of NRE and balanced NRE grasp posteriors against brute-force simulation",
@@ -122,6 +148,59 @@ def run_ch7_cli(args: argparse.Namespace) -> int:
         from bayesgrasp.experiments.ch7 import export_planner
 
         print(f"wrote the three-finger planner {export_planner(cfg, out, args.ship)}")
+    return 0
+
+
+def run_ch8_cli(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+
+    from bayesgrasp.cli._common import StageBars, output_dir
+    from bayesgrasp.experiments.ch8 import STAGES, budget_config, run_ch8
+
+    out = output_dir(args.out)
+    if args.ship is not None:
+        from bayesgrasp.cli._common import output_stem
+
+        output_stem(args.ship, "--ship")
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    bad = [s for s in stages if s not in STAGES]
+    if bad or not stages:
+        raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
+    overrides = {"seed": args.seed}
+    if args.eval_scenes is not None:
+        if args.eval_scenes < 1:
+            raise ValueError(f"--eval-scenes must be >= 1, got {args.eval_scenes}")
+        overrides.update(eval_scenes_seen=args.eval_scenes, eval_scenes_unseen=args.eval_scenes)
+    cfg = budget_config(args.budget, **overrides)
+    torch.set_num_threads(args.threads)
+    print(f"study ch8, budget {cfg.budget}: {cfg.train_scenes} training scenes x {cfg.grasps_per_scene} prior "
+          f"grasps ({cfg.objects_seen}), an ensemble of {cfg.ensemble}; {cfg.eval_scenes_seen} seen and "
+          f"{cfg.eval_scenes_unseen} unseen ({cfg.objects_unseen}) evaluation scenes, one attempt per row each; "
+          f"seed {cfg.seed}; out {out}")
+    t0 = time.perf_counter()
+    with StageBars(lambda stage: "scene" if stage.startswith(("data", "eval")) else "it") as progress:
+        results = run_ch8(cfg, out, stages=stages, progress=progress)
+    if "report" in stages:
+        from bayesgrasp.experiments.ch8.evaluate import STRATEGIES
+        from bayesgrasp.viz.study import plot_ch8_table
+
+        plot_ch8_table(results["rows"], out / "ch8.png", STRATEGIES)
+        print()
+        print((out / "table.md").read_text())
+        cost = results["cost"]
+        print(f"paired MAP / MLE outcomes per set: {results['paired_map_mle']}")
+        print(f"CPU seconds (the whole study, kept work included): data {cost['data']['cpu_s']}, train "
+              f"{cost['train_cpu_s']}, eval {cost['eval_cpu_s']} ({cost['eval_scenes']} scenes); this run "
+              f"{time.perf_counter() - t0:.0f} s wall")
+        print(f"wrote {out / 'table.md'}, {out / 'results.json'} and {out / 'ch8.png'}")
+    if args.ship is not None:
+        from bayesgrasp.experiments.ch8 import export_planner
+
+        print(f"wrote the Ch. 8 planner {export_planner(cfg, out, args.ship)}")
     return 0
 
 
