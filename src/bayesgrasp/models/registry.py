@@ -41,8 +41,10 @@ CHECKPOINTABLE: Mapping[str, str] = MappingProxyType(
         "QuaternionToMatrix": "bayesgrasp.nre.embeddings:QuaternionToMatrix",
         "RatioEnsemble": "bayesgrasp.nre.ensembles:RatioEnsemble",
         "RatioEstimator": "bayesgrasp.nre.estimators:RatioEstimator",
+        "Scene6Model": "bayesgrasp.planning.scene6:Scene6Model",
         "StateRatio": "bayesgrasp.nre.multifinger:StateRatio",
         "SuccessRatio": "bayesgrasp.nre.multifinger:SuccessRatio",
+        "TSDFRatio": "bayesgrasp.nre.scene6:TSDFRatio",
         "UNetSegmenter": "bayesgrasp.perception.unet_segmenter:UNetSegmenter",
     }
 )
