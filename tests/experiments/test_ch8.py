@@ -26,7 +26,8 @@ def test_config_checks_and_budgets():
     # The seed's settings in every budget that reports numbers.
     for c in (red, full):
         assert (c.kappa, c.n_prior, c.map_steps, c.max_replans, c.ensemble, c.normalize) == (8.0, 1000, 300, 3, 4, False)
-    assert full.eval_scenes_seen == 1000 and full.train_scenes > red.train_scenes
+    assert red.eval_scenes_seen == red.eval_scenes_unseen == full.eval_scenes_seen == 1000
+    assert full.train_scenes > red.train_scenes
     assert Ch8Config.from_dict(red.to_dict()) == red
     assert shard_ranges(budget_config("tiny"))[-1][1] == budget_config("tiny").train_scenes
 

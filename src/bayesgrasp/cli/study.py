@@ -61,8 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--out", type=Path, required=True, help="study folder (created; resumed when it exists)")
     e.add_argument("--budget", choices=("tiny", "reduced", "full"), default="reduced",
-                   help="reduced (default: 600 training scenes, 200 seen + 100 unseen evaluation scenes; CPU time "
-                   "in docs/BENCHMARKS.md), full (1,000 scenes per set, estimated), tiny (a smoke test)")
+                   help="reduced (default: 600 training scenes, 1,000 seen + 1,000 unseen evaluation scenes, about 35 "
+                   "CPU-minutes on one core), full (5,000 training scenes, estimated), tiny (a smoke test)")
     e.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     e.add_argument("--eval-scenes", type=int, default=None,
                    help="override the evaluation scenes per set (= attempts per row)")

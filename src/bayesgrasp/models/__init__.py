@@ -45,12 +45,16 @@ __all__ = [
     "DEFAULT_THREE_FINGER_CHECKSUM",
     "DEFAULT_THREE_FINGER_SHA256",
     "DEFAULT_THREE_FINGER_STEM",
+    "DEFAULT_SCENE6_CHECKSUM",
+    "DEFAULT_SCENE6_SHA256",
+    "DEFAULT_SCENE6_STEM",
     "MODELS_DIR",
     "SHIPPED_CHECKSUMS",
     "default_grasp_stem",
     "load_default_grasp_model",
     "load_default_occupancy",
     "load_default_three_finger_model",
+    "load_default_scene6_model",
     "load_grasp_model",
     "pinned_checksum",
 ]
@@ -115,6 +119,8 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r0": "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
     "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
+    # The seed's Ch. 8 planner (``bayesgrasp study ch8 --ship``): a TSDF ratio ensemble of 4.
+    "scene6_default": "09e1b94edc350dddb4177a42168b3303eaefb90f499183b01f16074c613fb9da",
     # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator):
     # the 6-DoF default.
     "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
@@ -285,6 +291,34 @@ def load_default_three_finger_model() -> nn.Module:
     model = load(stem)
     if not _instance_of(model, "MultiFingerModel"):
         raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a MultiFingerModel")
+    return model.eval()
+
+
+DEFAULT_SCENE6_STEM: Path = MODELS_DIR / "scene6_default"
+"""Stem of the shipped Ch. 8 planner (scene-conditioned 6-DoF, Panda hand; ``models/README.md`` has the command)."""
+DEFAULT_SCENE6_SHA256: str = "32479a0079a06dc92c829c1049bd3ecdad8c2bdaf7c6efcd8f345a049ec43fef"
+"""sha256 of ``scene6_default.pt``."""
+DEFAULT_SCENE6_CHECKSUM: str = SHIPPED_CHECKSUMS["scene6_default"]
+"""Checksum of ``scene6_default.json``."""
+
+
+def load_default_scene6_model() -> nn.Module:
+    """The shipped :class:`~bayesgrasp.planning.scene6.Scene6Model`, checksum-verified, eval mode.
+
+    Plan with it through ``bayesgrasp.planning.plan(observation, model, generator=...)``: depth
+    views of one object on the table (fused into the 40^3 TSDF of the 0.3 m workspace; it was
+    trained on 4 views of a 90 degree arc, 160x120), grasps for the Panda hand in the world frame.
+
+    Raises:
+        bayesgrasp.models.checkpoint.CheckpointError: the weights or the JSON differ from the pins.
+    """
+    from bayesgrasp.models.checkpoint import CheckpointError, load
+
+    stem = DEFAULT_SCENE6_STEM
+    _verify_shipped(stem, DEFAULT_SCENE6_SHA256, DEFAULT_SCENE6_CHECKSUM)
+    model = load(stem)
+    if not _instance_of(model, "Scene6Model"):
+        raise CheckpointError(f"{stem}.json describes {type(model).__name__}, not a Scene6Model")
     return model.eval()
 
 

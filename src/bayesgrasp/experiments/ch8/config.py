@@ -50,8 +50,8 @@ class Ch8Config:
     train_scenes: int = 600
     grasps_per_scene: int = 100
     val_fraction: float = 0.1
-    eval_scenes_seen: int = 200
-    eval_scenes_unseen: int = 100
+    eval_scenes_seen: int = 1000
+    eval_scenes_unseen: int = 1000
     objects_seen: str = "vgn_packed_train"
     objects_unseen: str = "vgn_packed_test"
     n_views: int = 4
@@ -140,7 +140,7 @@ def budget_config(budget: str, **overrides: Any) -> Ch8Config:
                      map_steps=5, ensemble=2, train_steps=6, batch_scenes=2, grasps_per_batch_scene=4,
                      shard_scenes=3),
         "reduced": dict(),
-        "full": dict(train_scenes=5000, eval_scenes_seen=1000, eval_scenes_unseen=1000, train_steps=6000,
+        "full": dict(train_scenes=5000, train_steps=6000,
                      batch_scenes=32, shard_scenes=50),
     }[budget]
     base.update(overrides)
