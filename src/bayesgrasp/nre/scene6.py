@@ -16,7 +16,8 @@ and an FC layer embed the grid once per scene (:meth:`TSDFRatio.embed_x`); the
 head, 2 FC layers of 256, sees [h's encoding, the pose's encoding, the
 embedding] (:meth:`TSDFRatio.forward_embedded`), so an optimiser's steps run
 the head only.  The encodings: x scaled from the workspace cube
-``[0, workspace_size]^3`` to [-1, 1] (3), the flattened rotation matrix R(q)
+``[0, workspace_size]^3`` to [-1, 1] (3; the seed scales x through the object box's
+bijection instead), the flattened rotation matrix R(q)
 (9); the object's centre scaled the same way (3) and its yaw as
 ``(cos 4 yaw, sin 4 yaw)`` (2: the box's yaw is defined modulo pi/2); and x
 relative to the object's centre in units of 0.1 m (3; a function of the

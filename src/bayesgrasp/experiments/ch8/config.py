@@ -129,9 +129,10 @@ def budget_config(budget: str, **overrides: Any) -> Ch8Config:
     """The named budget's settings, with ``overrides`` (field=value) applied.
 
     - ``tiny``: about a minute; a smoke test of the whole pipeline whose numbers mean nothing.
-    - ``reduced``: well under an hour of CPU on one core of this machine (docs/BENCHMARKS.md, Ch. 8).
-    - ``full``: 1,000 evaluation scenes per set and 10x the training data (an estimate from the
-      reduced run's measured costs, not run; docs/BENCHMARKS.md, Ch. 8).
+    - ``reduced``: 600 training scenes, 1,000 evaluation scenes per set: 34 CPU-minutes on one core
+      of this machine (measured; docs/BENCHMARKS.md, Ch. 8).
+    - ``full``: 5,000 training scenes and 4x the training steps of twice the batch: about 2.7
+      CPU-hours (an estimate from the reduced run's measured costs, not run).
     """
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
