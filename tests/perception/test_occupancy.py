@@ -335,3 +335,20 @@ def test_moved_names_keep_their_old_import_path():
     assert occupancy.FeaturePlanes is FeaturePlanes
     with pytest.raises(AttributeError):
         occupancy.no_such_name  # noqa: B018
+
+
+def test_inference_cell_max_is_bit_identical_to_the_training_scatter() -> None:
+    # The encoder's local max-pooling takes a faster kernel without autograd; a maximum has no
+    # rounding, so the pooled features must be the very same bits (empty cells stay 0).
+    from bayesgrasp.perception.occupancy import _scatter
+
+    g = torch.Generator().manual_seed(5)
+    for batch, cells in ((1, 1600), (3, 64)):
+        features = torch.randn(batch, 500, 8, generator=g)
+        index = torch.randint(0, cells, (batch, 500), generator=g)
+        with torch.no_grad():
+            fast = _scatter(features, index, cells, "amax")
+        slow = _scatter(features.clone().requires_grad_(True), index, cells, "amax")
+        assert fast.shape == (batch, 8, cells) and torch.equal(fast, slow.detach())
+        hit = torch.zeros(batch, cells, dtype=torch.bool).scatter_(1, index, True)
+        assert bool((fast.transpose(1, 2)[~hit] == 0).all())

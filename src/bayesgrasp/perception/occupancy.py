@@ -43,6 +43,7 @@ information.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -134,6 +135,18 @@ def _plane_index(index: torch.Tensor, name: str, resolution: int) -> torch.Tenso
 def _scatter(features: torch.Tensor, flat_index: torch.Tensor, cells: int, reduce: str) -> torch.Tensor:
     """(B, N, C) features, (B, N) cell ids -> (B, C, cells) pooled ('mean' or 'amax')."""
     batch, _, channels = features.shape
+    if reduce == "amax" and not (torch.is_grad_enabled() and features.requires_grad):
+        # Inference: index_reduce_ over (cells, C) rows is ~3x faster than scatter_reduce over the
+        # transposed (C, N) layout, and a maximum has no rounding, so the values are the same bits.
+        # (Training keeps scatter_reduce: its gradient among tied maxima is the one the shipped
+        # weights were trained with.)
+        offsets = (torch.arange(batch, device=flat_index.device) * cells)[:, None]
+        rows = features.new_zeros(batch * cells, channels)
+        with warnings.catch_warnings():  # "index_reduce() is in beta": the amax reduction is what we need
+            warnings.simplefilter("ignore", UserWarning)
+            rows.index_reduce_(0, (flat_index + offsets).reshape(-1), features.reshape(-1, channels), "amax",
+                               include_self=False)
+        return rows.reshape(batch, cells, channels).transpose(1, 2)
     src = features.transpose(1, 2)
     idx = flat_index.unsqueeze(1).expand(-1, channels, -1)
     out = src.new_zeros(batch, channels, cells)
