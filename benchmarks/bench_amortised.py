@@ -5,11 +5,15 @@ On ``--scenes`` held-out packed scenes (``bench_plan_speed.py``'s: 5 objects of
 used to distil the heads), one torch thread, per DoF and per scene, in an order that alternates
 between scenes so every variant sees the same load:
 
+- ``cloud``: the observation's point cloud (each view's table fit, crop, voxel grid, 2048 points
+  resampled): computed once per observation and cached by it, so the plan rows below do *not*
+  include it (a plan from a fresh observation pays it once more);
 - ``encode``: the occupancy encoder on the observation's point cloud (2048 points);
 - ``head``: the amortised head's forward pass and proposals on those planes
   (:meth:`~bayesgrasp.planning.amortised.AmortisedHead.propose`, 32 cells);
 - ``plan`` of the full planner (defaults) and ``plan(..., amortised=head, steps=s)`` for every
-  ``s`` in ``--steps`` (total wall time of the plan, point cloud and encoding included).
+  ``s`` in ``--steps`` (total wall time of the plan, the encoding included, the table fit not: see
+  ``cloud``).
 
 Prints medians of each, wall and thread CPU time (``time.thread_time``: what a shared machine's
 contention does not inflate; torch runs one thread here), the median per-scene ratio full / amortised (wall), and the quality of the
@@ -68,15 +72,18 @@ def main() -> None:
             raise SystemExit(f"no shipped amortised head for the {dof}-DoF model; pass --head{dof}")
         head = load_amortised_head(head_stem)
         variants = ["full"] + [f"amortised_{s}" for s in steps_list]
-        times: dict[str, list[float]] = {v: [] for v in variants + ["encode", "head"]}
-        cpu: dict[str, list[float]] = {v: [] for v in variants + ["encode", "head"]}
+        times: dict[str, list[float]] = {v: [] for v in variants + ["cloud", "encode", "head"]}
+        cpu: dict[str, list[float]] = {v: [] for v in variants + ["cloud", "encode", "head"]}
         best: dict[str, list[float]] = {v: [] for v in variants}
         prob: dict[str, list[float]] = {v: [] for v in variants}
         plan(observations[0].depth_views_only(), model, generator=0)  # warm-up
         plan(observations[0].depth_views_only(), model, generator=0, amortised=head)
         for i, obs in enumerate(observations):
             obs = obs.depth_views_only()
+            t, c = time.perf_counter(), time.thread_time()
             points = torch.as_tensor(obs.point_cloud(model.n_points, rng=i), dtype=torch.float32)
+            times["cloud"].append(time.perf_counter() - t)
+            cpu["cloud"].append(time.thread_time() - c)
             t, c = time.perf_counter(), time.thread_time()
             with torch.no_grad():
                 planes = model.occupancy.encode(points[None])
