@@ -10,9 +10,9 @@ mode, side view, dex noise seeded by the scene index, so the true k is known) th
   the earlier rule (fewer than 10 points above the known table + 5 mm) and by the present one
   (``planning.Observation.is_empty``: a cluster standing >= 1 cm above the fitted table);
 - how often an empty table is judged non-empty by each rule (table points taken for matter);
-- the same height error of the planner's fast fit (``perception.table.FAST_TABLE_FIT``: every
-  second pixel, RANSAC on 5,000 candidates; ``Observation`` uses it, so the "now" judgments
-  above are the fast fit's) and the thread CPU time of each fit (issue 16).
+- the same height error of the fast fit (``perception.table.FAST_TABLE_FIT``: every second
+  pixel, RANSAC on 5,000 candidates; not the planner's default) and the thread CPU time of each
+  fit (issue 16).
 
 Run:  python benchmarks/bench_table.py --scenes 50       (about 5 minutes on one core)
 """
@@ -97,8 +97,8 @@ def main() -> int:
     print()
     print("| table fit | table-height error | thread CPU per fit (median) |")
     print("|---|---|---:|")
-    print(f"| every pixel (estimate_table's default; the data configs) | {mm(h_fit)} | {1000 * np.median(t_full):.1f} ms |")
-    print(f"| FAST_TABLE_FIT (the planner's observations) | {mm(h_fast)} | {1000 * np.median(t_fast):.1f} ms |")
+    print(f"| every pixel (estimate_table's default: the planner and the data configs) | {mm(h_fit)} | {1000 * np.median(t_full):.1f} ms |")
+    print(f"| FAST_TABLE_FIT | {mm(h_fast)} | {1000 * np.median(t_fast):.1f} ms |")
     return 0
 
 

@@ -93,7 +93,7 @@ def test_estimate_table_is_deterministic_and_validates():
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_the_planners_fast_fit_agrees_with_the_full_fit(seed):
+def test_the_fast_fit_agrees_with_the_full_fit(seed):
     # Half resolution here, so the stride-2 fit sees ~1/4 of an already small table: a harder case
     # than the benchmark's 640 x 480 view.
     rng = np.random.default_rng(200 + seed)

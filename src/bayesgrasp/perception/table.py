@@ -145,11 +145,13 @@ def _known(normal: np.ndarray, height: float, camera: np.ndarray, n_inl: int, re
     )
 
 
-#: :func:`estimate_table` options of the planner's observations
-#: (:class:`~bayesgrasp.planning.observation.Observation`): the plane fitted to every second pixel
-#: of every second row and RANSAC on at most 5,000 of the candidates (the refinement still fits
-#: all of them).  On the benchmark's side view the fit costs a third of the full one and its
-#: height moves by ~1e-3 mm (docs/BENCHMARKS.md section 12.8, ``benchmarks/bench_table.py``).
+#: :func:`estimate_table` options for a faster fit: the plane fitted to every second pixel of every
+#: second row and RANSAC on at most 5,000 of the candidates (the refinement still fits all of
+#: them), e.g. ``table_points(depth, K, T, **FAST_TABLE_FIT)``.  On the benchmark's side view it
+#: costs a third of the full fit, with the same height error (median 0.01 mm) and the same
+#: "anything to grasp?" judgments; it is not the planner's default because the map6 benchmark
+#: lost 0.15 +- 0.06 successes per round with it over 300 paired rounds (no mechanism found, the
+#: 4-DoF planner and two placebo runs showed nothing: docs/BENCHMARKS.md section 12.8).
 FAST_TABLE_FIT: Mapping[str, int] = MappingProxyType({"fit_stride": 2, "max_fit_points": 5_000})
 
 
@@ -198,11 +200,9 @@ def estimate_table(
         point_map: ``(H, W, 3)`` the view's :func:`~bayesgrasp.perception.depth.depth_to_point_map`
             if the caller already has it (saves back-projecting the image again).
         fit_stride: the plane is fitted to every ``fit_stride``-th pixel of every
-            ``fit_stride``-th row (default 1: every pixel).  The planner's observations use
-            :data:`FAST_TABLE_FIT` (stride 2 and 5,000 RANSAC points: a quarter of the pixels,
-            still ~25,000 table points in the benchmark's 640 x 480 view, at a third of the
-            cost); the defaults are kept for the data generation configs, whose point clouds
-            the shipped models were trained on.
+            ``fit_stride``-th row (default 1: every pixel, the planner's and the data
+            generation's fit); :data:`FAST_TABLE_FIT` uses 2 (a quarter of the pixels, still
+            ~25,000 table points in the benchmark's 640 x 480 view).
 
     Returns:
         :class:`TableEstimate` (``fallback`` set when a bound failed).

@@ -64,13 +64,7 @@ from bayesgrasp.perception.pointcloud import (
     resample_points,
     voxel_downsample,
 )
-from bayesgrasp.perception.table import (
-    FAST_TABLE_FIT,
-    ObjectDetection,
-    TableEstimate,
-    detect_in_views,
-    table_points,
-)
+from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
 from bayesgrasp.perception.tsdf import TSDFVolume
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
@@ -271,8 +265,9 @@ class Observation:
             table_seed: RANSAC seed (None: a fixed seed, so the call is deterministic
                 and leaves the caller's random stream alone).
 
-        Each view's table is fitted with :data:`~bayesgrasp.perception.table.FAST_TABLE_FIT`
-        (every second pixel; the data generation configs fit every pixel).
+        Each view's table is fitted on every pixel, as the data generation configs fit it
+        (:data:`~bayesgrasp.perception.table.FAST_TABLE_FIT`, a third of the cost, is not the
+        default: docs/BENCHMARKS.md section 12.8).
         The result of each setting is computed once and cached (the arrays are shared: do
         not modify them in place).
         """
@@ -289,7 +284,7 @@ class Observation:
             seen = self.views_with_depth()  # an all-missing view carries nothing
             for d, K, T in zip(self.depth[seen], self.K[seen], self.T_workspace_camera[seen]):
                 p, table = table_points(d, K, T, rng=table_seed, low=low, high=high, table_height=table_height,
-                                        estimate=estimate_table, **FAST_TABLE_FIT)
+                                        estimate=estimate_table)
                 parts.append(p)
                 tables.append(table)
             if key is not None:
