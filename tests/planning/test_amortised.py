@@ -126,8 +126,7 @@ def test_model_check_refuses_another_model(model, head):
 def test_plan_amortised_ranks_scored_proposals_and_refinement_only_improves(model, head):
     cloud = _cloud()
     p0 = plan(cloud, model, generator=3, amortised=head, steps=0, k=6, n_cells=8)
-    n_draws = 256 if model.labelled else 0  # an unlabelled ratio needs no draws for p(S = 1 | obs)
-    assert p0.prior_values.shape == (16 + n_draws,)  # the head's proposals, then those draws
+    assert p0.prior_values.shape == (16 + 256,)  # the head's proposals, then the 256 prior draws
     assert p0.best.log_posterior == pytest.approx(float(p0.prior_values.max()), abs=1e-6)
     # Without the prior draws as starts only the head's proposals compete, and they cannot beat
     # the union; the success-rate estimate comes from the same draws either way.

@@ -460,10 +460,11 @@ def plan_amortised(
         n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
             estimate (success probabilities are then NaN; an unlabelled model's given rate is used
             without draws either way).
-        prior_starts: let those prior draws compete with the head's proposals for the ``k``
-            starts (default True: a mode the head's shortlist misses can still be found, at the
-            cost of one prior pass on the draws; False: the head's proposals only, as before
-            issue 16's second step, docs/BENCHMARKS.md section 12.8).
+        prior_starts: let those ``n_success_samples`` prior draws compete with the head's
+            proposals for the ``k`` starts (default True; drawn for an unlabelled model too: a
+            mode the head's shortlist misses can still be found, at the cost of one prior pass
+            on the draws); False: the head's proposals only, as before issue 16's third step
+            (docs/BENCHMARKS.md section 12.8).
 
     Raises:
         TypeError: not a GraspPosterior / AmortisedHead, or a posterior without planes.
@@ -512,12 +513,11 @@ def plan_amortised(
 
     t = time.perf_counter()
     draws = draw_values = None
-    if n_success_samples == 0 or not posterior.labelled:
-        rate = float(posterior.success_rate) if posterior.success_rate is not None else float("nan")
-        success = SuccessRateEstimate(rate, float("nan"), float("nan"), 0)
-    else:
+    estimate = n_success_samples > 0 and posterior.labelled
+    if estimate or (prior_starts and n_success_samples > 0):
         # The prior draws of p(S = 1 | obs) (the same draws estimate_success_rate(n, generator=g)
-        # would take) also compete as starts: their log posterior costs one prior pass more.
+        # would take) also compete as starts: their log posterior costs one prior pass more. An
+        # unlabelled model needs no draws for the rate; with prior_starts it draws them as starts.
         try:
             draws = post.sample_prior(n_success_samples, generator=g)
         except PriorExhaustedError as err:
@@ -526,7 +526,11 @@ def plan_amortised(
             log_r1 = posterior.log_ratio(draws, 1.0)
             if prior_starts:
                 draw_values = (log_r1 + posterior.log_prior(draws)).to(torch.float64)
+    if estimate:
         success = posterior.estimate_success_rate(samples=draws, log_r1=log_r1)
+    else:
+        rate = float(posterior.success_rate) if posterior.success_rate is not None else float("nan")
+        success = SuccessRateEstimate(rate, float("nan"), float("nan"), 0)
     timing["success_rate"] = time.perf_counter() - t
 
     t = time.perf_counter()
