@@ -124,6 +124,27 @@ def test_noisy_empty_table_holds_nothing_and_a_2cm_box_is_found(seed):
     assert boxed.found, boxed.describe()
 
 
+def test_a_flat_object_lying_on_the_table_is_found_and_noise_is_not():
+    # 6 mm high, 8 x 8 cm, seen at the benchmark's full 640 x 480: under the 1 cm height rule, but
+    # hundreds of points standing above the table-removal threshold; an empty table's noise bumps
+    # are a few points each.
+    K2 = K.copy()
+    K2[:2] *= 2.0
+    flat = Box((0.15, 0.15, 0.053), (0.04, 0.04, 0.003), 0.3)
+    depth = raycast_depth([Plane(), flat], K2, T_SIDE, 640, 480)[0]
+    empty = raycast_depth([Plane()], K2, T_SIDE, 640, 480)[0]
+    for seed in range(3):
+        noisy = _smooth_only(depth, seed)
+        p, table = table_points(noisy, K2, T_SIDE)
+        assert not detect_in_views([p], [table], min_flat_points=10**6).found  # the height rule alone misses it
+        found = detect_in_views([p], [table])
+        assert found.found, found.describe()
+        p, table = table_points(_smooth_only(empty, seed), K2, T_SIDE)
+        assert not detect_in_views([p], [table]).found
+    with pytest.raises(ValueError, match="min_flat_points"):
+        detect_objects(np.zeros((3, 3)), min_flat_points=0)
+
+
 def test_a_stray_pixel_is_not_an_object():
     depth = CLEAN.copy()
     p = depth_to_points(depth, K, T_SIDE)

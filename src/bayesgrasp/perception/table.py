@@ -415,6 +415,9 @@ def detect_objects(
     min_points: int = 10,
     min_height: float = 0.01,
     min_size: float = 0.01,
+    min_flat_points: int = 60,
+    min_flat_height: float = 0.005,
+    min_flat_size: float = 0.02,
 ) -> ObjectDetection:
     """Decide whether ``points`` (table removed) hold an object.
 
@@ -434,6 +437,12 @@ def detect_objects(
         min_points: points above ``min_height`` an object needs.
         min_height: height (m) above the table that counts as standing on it.
         min_size: physical extent (m) of those points.
+        min_flat_points, min_flat_height, min_flat_size: a cluster is an object too when at least
+            ``min_flat_points`` of its points stand ``min_flat_height`` or more above the table and
+            span ``min_flat_size``: a flat object lying on the table (its top under ``min_height``)
+            shows hundreds of such points (264-410 at 3 mm voxels for the flat pile objects that
+            ended four map6 pile rounds as "empty", docs/BENCHMARKS.md 12.8), the bumps dex noise
+            leaves on an empty table at most 21 (40 noisy empty side views).
 
     Returns:
         :class:`ObjectDetection`.
@@ -441,9 +450,11 @@ def detect_objects(
     from bayesgrasp.perception.segmentation import euclidean_clusters
 
     p = as_points(points, allow_empty=True).astype(np.float64)
-    if isinstance(min_points, bool) or not isinstance(min_points, (int, np.integer)) or min_points < 1:
-        raise ValueError(f"min_points must be an int >= 1, got {min_points!r}")
-    for name, v in (("cluster_radius", cluster_radius), ("min_height", min_height), ("min_size", min_size)):
+    for name, n in (("min_points", min_points), ("min_flat_points", min_flat_points)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {n!r}")
+    for name, v in (("cluster_radius", cluster_radius), ("min_height", min_height), ("min_size", min_size),
+                    ("min_flat_height", min_flat_height), ("min_flat_size", min_flat_size)):
         if not (math.isfinite(v) and v >= 0) or (name == "cluster_radius" and v == 0):
             raise ValueError(f"{name} must be finite and >= 0 (cluster_radius > 0), got {v!r}")
     h = p[:, 2] - float(table_height) if height is None else np.asarray(height, dtype=np.float64).reshape(-1)
@@ -455,13 +466,22 @@ def detect_objects(
     n_clusters = int(labels.max()) + 1
     n_objects = 0
     high = h >= min_height
-    for i in range(n_clusters):
-        sel = (labels == i) & high
-        if int(sel.sum()) < min_points:
-            continue  # clusters are ranked by size, but the high points need not follow that order
+    raised = h >= min_flat_height
+
+    def spans(sel: np.ndarray, size: float) -> bool:
         q = p[sel]
-        if float((q.max(axis=0) - q.min(axis=0)).max()) >= min_size:
+        return float((q.max(axis=0) - q.min(axis=0)).max()) >= size
+
+    for i in range(n_clusters):
+        member = labels == i
+        sel = member & high
+        # (clusters are ranked by size, but the high points need not follow that order)
+        if int(sel.sum()) >= min_points and spans(sel, min_size):
             n_objects += 1
+            continue
+        flat = member & raised
+        if int(flat.sum()) >= min_flat_points and spans(flat, min_flat_size):
+            n_objects += 1  # a flat object lying on the table
     largest = int((labels == 0).sum())
     return ObjectDetection(
         n_objects > 0, n_objects, n_clusters, int(p.shape[0]), largest, float(max(h.max(), 0.0)),
