@@ -99,30 +99,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
+def _single_object_study_args(args: argparse.Namespace,
+                              stages_known: tuple[str, ...]) -> tuple[Path, tuple[str, ...], dict]:
+    """The ch7 / ch8 commands' shared checks: output folder, --ship stem, --threads, --stages, --eval-scenes.
+
+    Returns the output folder, the stages to run and the budget overrides (seed, evaluation sizes).
+    """
+    from bayesgrasp.cli._common import output_dir, output_stem
+
+    out = output_dir(args.out)
+    if args.ship is not None:
+        output_stem(args.ship, "--ship")
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    bad = [s for s in stages if s not in stages_known]
+    if bad or not stages:
+        raise ValueError(f"--stages must name some of {','.join(stages_known)}, got {args.stages!r}")
+    overrides: dict = {"seed": args.seed}
+    if args.eval_scenes is not None:
+        if args.eval_scenes < 1:
+            raise ValueError(f"--eval-scenes must be >= 1, got {args.eval_scenes}")
+        overrides.update(eval_scenes_seen=args.eval_scenes, eval_scenes_unseen=args.eval_scenes)
+    return out, stages, overrides
+
+
 def run_ch7_cli(args: argparse.Namespace) -> int:
     import time
 
     import torch
 
-    from bayesgrasp.cli._common import StageBars, output_dir
+    from bayesgrasp.cli._common import StageBars
     from bayesgrasp.experiments.ch7 import STAGES, budget_config, run_ch7
 
-    out = output_dir(args.out)
-    if args.ship is not None:
-        from bayesgrasp.cli._common import output_stem
-
-        output_stem(args.ship, "--ship")
-    if args.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {args.threads}")
-    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    bad = [s for s in stages if s not in STAGES]
-    if bad or not stages:
-        raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
-    overrides = {"seed": args.seed}
-    if args.eval_scenes is not None:
-        if args.eval_scenes < 1:
-            raise ValueError(f"--eval-scenes must be >= 1, got {args.eval_scenes}")
-        overrides.update(eval_scenes_seen=args.eval_scenes, eval_scenes_unseen=args.eval_scenes)
+    out, stages, overrides = _single_object_study_args(args, STAGES)
     cfg = budget_config(args.budget, **overrides)
     torch.set_num_threads(args.threads)
     print(f"study ch7, budget {cfg.budget}: {cfg.train_scenes} training scenes x {cfg.grasps_per_scene} prior "
@@ -156,25 +166,10 @@ def run_ch8_cli(args: argparse.Namespace) -> int:
 
     import torch
 
-    from bayesgrasp.cli._common import StageBars, output_dir
+    from bayesgrasp.cli._common import StageBars
     from bayesgrasp.experiments.ch8 import STAGES, budget_config, run_ch8
 
-    out = output_dir(args.out)
-    if args.ship is not None:
-        from bayesgrasp.cli._common import output_stem
-
-        output_stem(args.ship, "--ship")
-    if args.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {args.threads}")
-    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    bad = [s for s in stages if s not in STAGES]
-    if bad or not stages:
-        raise ValueError(f"--stages must name some of {','.join(STAGES)}, got {args.stages!r}")
-    overrides = {"seed": args.seed}
-    if args.eval_scenes is not None:
-        if args.eval_scenes < 1:
-            raise ValueError(f"--eval-scenes must be >= 1, got {args.eval_scenes}")
-        overrides.update(eval_scenes_seen=args.eval_scenes, eval_scenes_unseen=args.eval_scenes)
+    out, stages, overrides = _single_object_study_args(args, STAGES)
     cfg = budget_config(args.budget, **overrides)
     torch.set_num_threads(args.threads)
     print(f"study ch8, budget {cfg.budget}: {cfg.train_scenes} training scenes x {cfg.grasps_per_scene} prior "

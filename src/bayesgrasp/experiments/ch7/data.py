@@ -18,8 +18,6 @@ generator seed its scene's grasps came from), ``grasp_index (G,) int64``,
 from __future__ import annotations
 
 import os
-import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +27,8 @@ from bayesgrasp.data.generation import derive_seed
 from bayesgrasp.experiments.ch7.config import Ch7Config
 from bayesgrasp.experiments.ch7.prior import pose_prior, sample_hands
 from bayesgrasp.experiments.ch7.scene import open_scene, lift_hand
+from bayesgrasp.experiments import shards as _shards
+from bayesgrasp.experiments.shards import shard_path
 
 __all__ = ["TRAIN_OFFSET", "EVAL_OFFSETS", "scene_seed", "generate_shard", "shard_ranges", "generate_data",
            "load_data", "data_cost", "shard_path"]
@@ -46,14 +46,9 @@ def scene_seed(cfg: Ch7Config, offset: int, i: int) -> int:
     return int(cfg.seed) * 10**7 + int(offset) + int(i)
 
 
-def shard_path(folder: Path, first: int, stop: int) -> Path:
-    return Path(folder) / f"shard_{first:06d}_{stop:06d}.npz"
-
-
 def shard_ranges(cfg: Ch7Config) -> list[tuple[int, int]]:
     """The shards' scene ranges ``[(first, stop), ...]`` covering ``cfg.train_scenes``."""
-    n, k = cfg.train_scenes, cfg.shard_scenes
-    return [(a, min(a + k, n)) for a in range(0, n, k)]
+    return _shards.shard_ranges(cfg.train_scenes, cfg.shard_scenes)
 
 
 def generate_shard(cfg: Ch7Config, first: int, stop: int,
@@ -106,34 +101,10 @@ def generate_shard(cfg: Ch7Config, first: int, stop: int,
     }
 
 
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _read_shard(path: Path, cfg: Ch7Config, first: int, stop: int) -> dict[str, np.ndarray] | None:
     """The shard's arrays, or None when it is missing, unreadable or not the scenes its name says."""
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in _KEYS}
-    except (OSError, ValueError, KeyError):
-        return None
-    seeds = set(arrays["scene_seed"].tolist()) | set(arrays["skipped"].tolist())
     expected = {scene_seed(cfg, TRAIN_OFFSET, i) for i in range(first, stop)}
-    if seeds != expected or len(arrays["h"]) != len(arrays["scene_seed"]) * cfg.grasps_per_scene:
-        return None
-    return arrays
+    return _shards.read_shard(path, _KEYS, expected, cfg.grasps_per_scene)
 
 
 def generate_data(cfg: Ch7Config, folder: str | os.PathLike[str],
@@ -143,31 +114,13 @@ def generate_data(cfg: Ch7Config, folder: str | os.PathLike[str],
     Returns:
         The number of shards generated now (0 when all were kept).
     """
-    folder = Path(folder)
-    made = 0
-    for first, stop in shard_ranges(cfg):
-        path = shard_path(folder, first, stop)
-        if _read_shard(path, cfg, first, stop) is not None:
-            if progress is not None:
-                progress(stop - first)
-            continue
-        t_cpu, t_wall = time.process_time(), time.perf_counter()
-        arrays = generate_shard(cfg, first, stop, progress)
-        arrays["cost_s"] = np.asarray([time.process_time() - t_cpu, time.perf_counter() - t_wall])
-        _write_npz(path, arrays)
-        made += 1
-    return made
+    return _shards.generate_shards(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b),
+                                   lambda a, b: generate_shard(cfg, a, b, progress), progress)
 
 
 def data_cost(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, float]:
     """CPU and wall seconds the shards of ``folder`` took to generate (summed), and their counts."""
-    cpu = wall = 0.0
-    n = 0
-    for first, stop in shard_ranges(cfg):
-        arrays = _read_shard(shard_path(Path(folder), first, stop), cfg, first, stop)
-        if arrays is not None:
-            cpu, wall, n = cpu + float(arrays["cost_s"][0]), wall + float(arrays["cost_s"][1]), n + 1
-    return {"cpu_s": round(cpu, 1), "wall_s": round(wall, 1), "shards": n}
+    return _shards.shards_cost(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b))
 
 
 def load_data(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -176,23 +129,4 @@ def load_data(cfg: Ch7Config, folder: str | os.PathLike[str]) -> dict[str, np.nd
     Raises:
         FileNotFoundError: a shard is missing or invalid (run :func:`generate_data`).
     """
-    parts = []
-    for first, stop in shard_ranges(cfg):
-        path = shard_path(Path(folder), first, stop)
-        arrays = _read_shard(path, cfg, first, stop)
-        if arrays is None:
-            raise FileNotFoundError(f"shard {path} is missing or invalid: generate the data first")
-        parts.append(arrays)
-    out: dict[str, np.ndarray] = {}
-    offset = 0
-    for p in parts:
-        p = dict(p)
-        p.pop("cost_s")
-        p["grasp_scene"] = p["grasp_scene"] + offset
-        offset += len(p["scene_seed"])
-        for k, v in p.items():
-            out.setdefault(k, []).append(v)
-    merged = {k: np.concatenate(v) for k, v in out.items()}
-    if len(merged["scene_seed"]) == 0:
-        raise ValueError("the training set holds no scene (every scene placed nothing)")
-    return merged
+    return _shards.load_shards(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b))

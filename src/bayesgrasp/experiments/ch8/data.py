@@ -20,17 +20,17 @@ quat_xyzw), ``label (G,) bool``, ``reason (G,) str``; ``cost_s (2,)``: CPU and w
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from bayesgrasp.data.generation import derive_seed
-from bayesgrasp.experiments.ch7.data import _write_npz, shard_path
 from bayesgrasp.experiments.ch8.config import Ch8Config
 from bayesgrasp.experiments.ch8.scene import lift_grasp, open_scene
 from bayesgrasp.planning.scene6 import scene_prior
+from bayesgrasp.experiments import shards as _shards
+from bayesgrasp.experiments.shards import shard_path
 
 __all__ = ["TRAIN_OFFSET", "EVAL_OFFSETS", "scene_seed", "generate_shard", "shard_ranges", "generate_data",
            "load_data", "data_cost", "shard_path", "RESOLUTION"]
@@ -52,8 +52,7 @@ def scene_seed(cfg: Ch8Config, offset: int, i: int) -> int:
 
 def shard_ranges(cfg: Ch8Config) -> list[tuple[int, int]]:
     """The shards' scene ranges ``[(first, stop), ...]`` covering ``cfg.train_scenes``."""
-    n, k = cfg.train_scenes, cfg.shard_scenes
-    return [(a, min(a + k, n)) for a in range(0, n, k)]
+    return _shards.shard_ranges(cfg.train_scenes, cfg.shard_scenes)
 
 
 def generate_shard(cfg: Ch8Config, first: int, stop: int,
@@ -117,48 +116,20 @@ def generate_shard(cfg: Ch8Config, first: int, stop: int,
 
 def _read_shard(path: Path, cfg: Ch8Config, first: int, stop: int) -> dict[str, np.ndarray] | None:
     """The shard's arrays, or None when it is missing, unreadable or not the scenes its name says."""
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in _KEYS}
-    except (OSError, ValueError, KeyError):
-        return None
-    seeds = set(arrays["scene_seed"].tolist()) | set(arrays["skipped"].tolist())
     expected = {scene_seed(cfg, TRAIN_OFFSET, i) for i in range(first, stop)}
-    if seeds != expected or len(arrays["h"]) != len(arrays["scene_seed"]) * cfg.grasps_per_scene:
-        return None
-    return arrays
+    return _shards.read_shard(path, _KEYS, expected, cfg.grasps_per_scene)
 
 
 def generate_data(cfg: Ch8Config, folder: str | os.PathLike[str],
                   progress: Callable[[int], None] | None = None) -> int:
     """Write every missing or invalid shard of the training set into ``folder``; returns how many were made."""
-    folder = Path(folder)
-    made = 0
-    for first, stop in shard_ranges(cfg):
-        path = shard_path(folder, first, stop)
-        if _read_shard(path, cfg, first, stop) is not None:
-            if progress is not None:
-                progress(stop - first)
-            continue
-        t_cpu, t_wall = time.process_time(), time.perf_counter()
-        arrays = generate_shard(cfg, first, stop, progress)
-        arrays["cost_s"] = np.asarray([time.process_time() - t_cpu, time.perf_counter() - t_wall])
-        _write_npz(path, arrays)
-        made += 1
-    return made
+    return _shards.generate_shards(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b),
+                                   lambda a, b: generate_shard(cfg, a, b, progress), progress)
 
 
 def data_cost(cfg: Ch8Config, folder: str | os.PathLike[str]) -> dict[str, float]:
     """CPU and wall seconds the shards of ``folder`` took to generate (summed), and their count."""
-    cpu = wall = 0.0
-    n = 0
-    for first, stop in shard_ranges(cfg):
-        arrays = _read_shard(shard_path(Path(folder), first, stop), cfg, first, stop)
-        if arrays is not None:
-            cpu, wall, n = cpu + float(arrays["cost_s"][0]), wall + float(arrays["cost_s"][1]), n + 1
-    return {"cpu_s": round(cpu, 1), "wall_s": round(wall, 1), "shards": n}
+    return _shards.shards_cost(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b))
 
 
 def load_data(cfg: Ch8Config, folder: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -168,23 +139,4 @@ def load_data(cfg: Ch8Config, folder: str | os.PathLike[str]) -> dict[str, np.nd
         FileNotFoundError: a shard is missing or invalid (run :func:`generate_data`).
         ValueError: no scene at all.
     """
-    parts = []
-    for first, stop in shard_ranges(cfg):
-        path = shard_path(Path(folder), first, stop)
-        arrays = _read_shard(path, cfg, first, stop)
-        if arrays is None:
-            raise FileNotFoundError(f"shard {path} is missing or invalid: generate the data first")
-        parts.append(arrays)
-    out: dict[str, list] = {}
-    offset = 0
-    for p in parts:
-        p = dict(p)
-        p.pop("cost_s")
-        p["grasp_scene"] = p["grasp_scene"] + offset
-        offset += len(p["scene_seed"])
-        for k, v in p.items():
-            out.setdefault(k, []).append(v)
-    merged = {k: np.concatenate(v) for k, v in out.items()}
-    if len(merged["scene_seed"]) == 0:
-        raise ValueError("the training set holds no scene (every scene placed or showed nothing)")
-    return merged
+    return _shards.load_shards(shard_ranges(cfg), folder, lambda p, a, b: _read_shard(p, cfg, a, b))
