@@ -13,6 +13,10 @@ Inputs:
   model's weights: the plans are identical, only the logged number differs), on scenes that are
   not the measure's (e.g. the training objects, ``--objects vgn_packed_train``, other seeds);
 - ``--measure-runs``: such folders on the scenes to measure (e.g. the standard test set);
+- ``--reported`` instead of ``--fit-runs``: the measure runs' logged ``p_success`` is what
+  ``plan()`` reported with the model as shipped (its calibrators applied): nothing is fitted, the
+  MAP grasps are measured as a user saw them, together with the ``--measure-data`` draws through
+  the general calibrator (the 4-DoF model, which ships no optimum calibrator, is measured so);
 - ``--measure-data`` (optional): dataset folders (``bayesgrasp generate``) of held-out prior and
   posterior grasps, to report the calibration of every kind of grasp a user sees together:
   their probabilities go through the model's general calibrator, the MAP grasps' through the
@@ -78,7 +82,9 @@ def read_runs(folders: list[Path]) -> tuple[np.ndarray, np.ndarray]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--fit-runs", type=Path, nargs="+", required=True)
+    ap.add_argument("--fit-runs", type=Path, nargs="+", default=None)
+    ap.add_argument("--reported", action="store_true",
+                    help="the measure runs logged the shipped model's reported probability: fit nothing")
     ap.add_argument("--measure-runs", type=Path, nargs="+", required=True)
     ap.add_argument("--measure-data", type=Path, nargs="*", default=[])
     ap.add_argument("--model", default=None, help="the runs' model (stem or shipped name); default: the shipped one")
@@ -95,6 +101,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if (args.fit_runs is None) == (not args.reported):
+        raise SystemExit("give either --fit-runs (runs logging the raw probability) or --reported")
+    if args.reported and args.save_model:
+        raise SystemExit("--save-model needs --fit-runs (nothing is fitted with --reported)")
     torch.set_num_threads(args.threads)
     from bench_calibration import predict
 
@@ -111,14 +121,24 @@ def main(argv: list[str] | None = None) -> int:
     model = load_grasp_model(args.dof, args.model).eval()
     general = model.calibrator
     identity = lambda q: q  # noqa: E731
-    p_fit, y_fit = read_runs(args.fit_runs)
     p_map, y_map = read_runs(args.measure_runs)
-    fitted = {"isotonic": IsotonicCalibrator().fit(p_fit, y_fit), "temperature": TemperatureCalibrator().fit(p_fit, y_fit)}
-    maps: dict[str, Any] = {"raw": identity, "general calibrator": general or identity,
-                            **{f"optimum calibrator ({k})": c for k, c in fitted.items()}}
+    if args.reported:
+        # The logged numbers are already what plan() reported: measure them as they are.
+        p_fit, y_fit = np.zeros(0), np.zeros(0, dtype=np.int64)
+        fitted: dict[str, Any] = {}
+        maps: dict[str, Any] = {"as reported by plan()": identity}
+        at_map: Any = identity
+    else:
+        p_fit, y_fit = read_runs(args.fit_runs)
+        fitted = {"isotonic": IsotonicCalibrator().fit(p_fit, y_fit),
+                  "temperature": TemperatureCalibrator().fit(p_fit, y_fit)}
+        maps = {"raw": identity, "general calibrator": general or identity,
+                **{f"optimum calibrator ({k})": c for k, c in fitted.items()}}
+        at_map = fitted[args.kind]
     rel: dict[str, Reliability] = {name: expected_calibration_error(np.asarray(m(p_map)), y_map, args.n_bins)
                                    for name, m in maps.items()}
-    rel_fit = {name: expected_calibration_error(np.asarray(m(p_fit)), y_fit, args.n_bins) for name, m in maps.items()}
+    rel_fit = {name: expected_calibration_error(np.asarray(m(p_fit)), y_fit, args.n_bins)
+               for name, m in maps.items()} if len(p_fit) else {}
     auc = _auc(p_map, y_map)
     combined: dict[str, Any] = {}
     if args.measure_data:
@@ -126,20 +146,24 @@ def main(argv: list[str] | None = None) -> int:
         ok = np.isfinite(data["p_raw"])
         p_d = np.asarray((general or identity)(data["p_raw"][ok]))
         y_d, prop = data["label"][ok], data["proposal"][ok]
-        chosen = fitted[args.kind]
-        p_all = np.concatenate([p_d, np.asarray(chosen(p_map))])
+        p_all = np.concatenate([p_d, np.asarray(at_map(p_map))])
         y_all = np.concatenate([y_d, y_map])
         combined = {"held_out_samples": expected_calibration_error(p_d, y_d, args.n_bins).to_dict(),
                     **{f"proposal={k}": expected_calibration_error(p_d[prop == k], y_d[prop == k], args.n_bins).to_dict()
                        for k in sorted(set(prop.tolist()))},
-                    "map_grasps": rel[f"optimum calibrator ({args.kind})"].to_dict(),
-                    "all": expected_calibration_error(p_all, y_all, args.n_bins).to_dict(),
-                    "all_with_general_calibrator_at_map": expected_calibration_error(
-                        np.concatenate([p_d, np.asarray((general or identity)(p_map))]), y_all, args.n_bins).to_dict()}
+                    "map_grasps": expected_calibration_error(np.asarray(at_map(p_map)), y_map, args.n_bins).to_dict(),
+                    "all": expected_calibration_error(p_all, y_all, args.n_bins).to_dict()}
+        if not args.reported:
+            combined["all_with_general_calibrator_at_map"] = expected_calibration_error(
+                np.concatenate([p_d, np.asarray((general or identity)(p_map))]), y_all, args.n_bins).to_dict()
+        # The reliability diagram of everything a user sees, with its parts.
+        rel_all = {"all held-out grasps": expected_calibration_error(p_all, y_all, args.n_bins),
+                   "prior + posterior draws": expected_calibration_error(p_d, y_d, args.n_bins),
+                   "executed MAP grasps": expected_calibration_error(np.asarray(at_map(p_map)), y_map, args.n_bins)}
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
     results = {"command": command, "cpu": cpu_name(), "wall_s": time.perf_counter() - t0,
                "cpu_s": time.process_time() - c0, "model": str(args.model), "n_fit": int(len(p_fit)),
-               "n_measure": int(len(p_map)), "fit_positive_rate": float(y_fit.mean()),
+               "n_measure": int(len(p_map)), "fit_positive_rate": float(y_fit.mean()) if len(y_fit) else None,
                "measure_positive_rate": float(y_map.mean()), "auc_raw_measure": auc,
                "measure": {k: r.to_dict() for k, r in rel.items()},
                "fit": {k: r.to_dict() for k, r in rel_fit.items()},
@@ -147,19 +171,24 @@ def main(argv: list[str] | None = None) -> int:
                "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    fit_line = (f"fit: {len(p_fit)} executed MAP grasps ({y_fit.mean():.3f} succeeded); measured on {len(p_map)} others"
+                if len(p_fit) else f"nothing fitted (the probabilities plan() reported); measured on {len(p_map)} MAP grasps")
     lines = ["# Calibration of plan()'s optimised grasps", "", f"`{command}`", "",
-             f"fit: {len(p_fit)} executed MAP grasps ({y_fit.mean():.3f} succeeded); measured on {len(p_map)} others "
-             f"({y_map.mean():.3f} succeeded); AUC of the raw probability there {auc:.3f}; CPU {cpu_name()}", "",
+             f"{fit_line} ({y_map.mean():.3f} succeeded); AUC of the logged probability there {auc:.3f}; "
+             f"CPU {cpu_name()}", "",
              "| MAP grasps measured | n | ECE (10 bins) | mean predicted | observed |", "|---|---:|---:|---:|---:|"]
     for name, r in rel.items():
         lines.append(f"| {name} | {r.n} | {r.ece:.3f} | {_mean_predicted(r):.3f} | {y_map.mean():.3f} |")
     if combined:
-        lines += ["", "| held-out grasps (general calibrator for samples, optimum for MAP) | n | ECE (10 bins) |",
-                  "|---|---:|---:|"]
+        lines += ["", "| held-out grasps (general calibrator for samples, MAP grasps as in the table above) "
+                  "| n | ECE (10 bins) | mean predicted | observed |", "|---|---:|---:|---:|---:|"]
         for name, r in combined.items():
-            lines.append(f"| {name} | {r['n']} | {r['ece']:.3f} |")
+            lines.append(f"| {name} | {r['n']} | {r['ece']:.3f} | {_weighted_dict(r, 'mean_predicted'):.3f} | "
+                         f"{_weighted_dict(r, 'observed_rate'):.3f} |")
     (args.out / "results.md").write_text("\n".join(lines) + "\n")
     reliability_comparison(list(rel.values()), [f"MAP grasps, {k}" for k in rel], path=args.out / "reliability.png")
+    if combined:
+        reliability_comparison(list(rel_all.values()), list(rel_all), path=args.out / "reliability_all.png")
     if args.save_model:
         model.optimum_calibrator = fitted[args.kind]
         pt, js = checkpoint.save(model, args.save_model)
@@ -173,6 +202,14 @@ def _mean_predicted(r: Any) -> float:
     counts = np.asarray(r.counts, dtype=np.float64)
     means = np.nan_to_num(np.asarray(r.mean_predicted, dtype=np.float64))
     return float((counts * means).sum() / max(counts.sum(), 1.0))
+
+
+def _weighted_dict(r: dict[str, Any], key: str) -> float:
+    """The count-weighted mean of a per-bin list (``mean_predicted`` or ``observed_rate``) of a
+    :meth:`Reliability.to_dict` (empty bins are None)."""
+    counts = np.asarray(r["counts"], dtype=np.float64)
+    values = np.asarray([0.0 if v is None else v for v in r[key]], dtype=np.float64)
+    return float((counts * values).sum() / max(counts.sum(), 1.0))
 
 
 def _auc(p: np.ndarray, y: np.ndarray) -> float:

@@ -21,8 +21,15 @@ two trees planned the same grasps (max |h_old - h_new| of the best grasp over
 the scenes, and on how many scenes the starts ranked in the same order), so
 one run is also an equivalence check on real scenes.
 
+``--base-options`` / ``--new-options`` (JSON keyword arguments of ``plan()``) compare planner
+settings instead of (or beside) code: ``--base-src src --new-options '{"steps": 15}'`` times the
+checkout against itself with fewer optimiser steps; the table then also gives the best grasp's log
+posterior under each (the same posterior: the same generator seeds the same point cloud), the
+median per-scene difference new - old, and on how many scenes new is within 0.1 nat of old.
+
 Usage:
     python benchmarks/bench_plan_speed.py --base-src /tmp/base16/src [--scenes 30] [--dofs 4,6] [--json out.json]
+        [--base-options JSON] [--new-options JSON]
 """
 
 from __future__ import annotations
@@ -89,7 +96,7 @@ def planning_observation_from(arrays: dict[str, Any]) -> Any:
     return Observation(d[seen], K, T[seen], estimate_table=arrays["estimate_table"])
 
 
-def worker(obs_path: str, dof: int) -> None:
+def worker(obs_path: str, dof: int, options: dict[str, Any]) -> None:
     """Read scene indices on stdin, plan each, answer one JSON line per scene on stdout."""
     import torch
 
@@ -100,23 +107,25 @@ def worker(obs_path: str, dof: int) -> None:
     observations = [planning_observation_from(a) for a in pickle.loads(Path(obs_path).read_bytes())]
     model = load_default_grasp_model(dof)
     c = time.thread_time()
-    plan(observations[0], model, generator=0)  # warm-up: the first plan of a process (lazy imports, first kernels)
+    plan(observations[0], model, generator=0, **options)  # warm-up: the first plan of a process (lazy imports, first kernels)
     print(json.dumps({"ready": True, "first_plan_cpu": time.thread_time() - c}), flush=True)
     for line in sys.stdin:
         i = int(line)
         t, c = time.perf_counter(), time.thread_time()
-        result = plan(observations[i], model, generator=i)
+        result = plan(observations[i], model, generator=i, **options)
         wall, cpu = time.perf_counter() - t, time.thread_time() - c
         print(json.dumps({
             "wall": wall, "timing": {**result.timing, "thread_cpu": cpu},
             "h": result.best.h.tolist(), "start_index": result.map_result.start_index.tolist(),
+            "log_posterior": float(result.best.log_posterior),
         }), flush=True)
 
 
 class Worker:
-    def __init__(self, src: Path, obs_path: str, dof: int) -> None:
+    def __init__(self, src: Path, obs_path: str, dof: int, options: str = "{}") -> None:
         env = dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", obs_path, "--dof", str(dof)],
+        self.proc = subprocess.Popen([sys.executable, __file__, "--worker", obs_path, "--dof", str(dof),
+                                      "--options", options],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         ready = json.loads(self._read())
         assert ready["ready"]
@@ -148,12 +157,21 @@ def main() -> None:
     ap.add_argument("--dofs", default="4,6")
     ap.add_argument("--bench-seed", type=int, default=900)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--base-options", default="{}", help="JSON keyword arguments of plan() for the old tree")
+    ap.add_argument("--new-options", default="{}", help="JSON keyword arguments of plan() for the new tree")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--options", default="{}", help=argparse.SUPPRESS)
     ap.add_argument("--dof", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        worker(args.worker, args.dof)
+        worker(args.worker, args.dof, json.loads(args.options))
         return
+    for name in ("base_options", "new_options"):
+        try:
+            if not isinstance(json.loads(getattr(args, name)), dict):
+                raise ValueError("not a JSON object")
+        except ValueError as e:
+            ap.error(f"--{name.replace('_', '-')} must be a JSON object of plan() keyword arguments: {e}")
     if args.base_src is None or not (args.base_src / "bayesgrasp").is_dir():
         ap.error("--base-src must be the src folder of the old tree (holding bayesgrasp/)")
     from _common import cpu_name
@@ -163,11 +181,13 @@ def main() -> None:
         fh.write(pickle.dumps([observation_arrays(o) for o in observations]))
     load = os.getloadavg()
     print(f"# {cpu_name()}, {os.cpu_count()} cores, load average at start {load[0]:.2f}; one torch thread per worker")
-    print(f"# old: {args.base_src}  new: {SRC}  scenes: {args.scenes} (scene_seed({args.bench_seed}, i))")
+    print(f"# old: {args.base_src} {args.base_options}  new: {SRC} {args.new_options}  scenes: {args.scenes} "
+          f"(scene_seed({args.bench_seed}, i))")
     summary: dict[str, Any] = {"cpu": cpu_name(), "load_at_start": load[0], "scenes": args.scenes, "dofs": {}}
     rows = []
     for dof in (int(d) for d in args.dofs.split(",")):
-        trees = {"old": Worker(args.base_src, fh.name, dof), "new": Worker(SRC, fh.name, dof)}
+        trees = {"old": Worker(args.base_src, fh.name, dof, args.base_options),
+                 "new": Worker(SRC, fh.name, dof, args.new_options)}
         res: dict[str, list[dict[str, Any]]] = {"old": [], "new": []}
         for i in range(args.scenes):
             order = ("old", "new") if i % 2 == 0 else ("new", "old")
@@ -182,11 +202,15 @@ def main() -> None:
         same_best = sum(o["start_index"][0] == n["start_index"][0] for o, n in zip(res["old"], res["new"]))
         close = sum(float(np.abs(np.subtract(o["h"], n["h"])).max()) < 1e-4 for o, n in zip(res["old"], res["new"]))
         first = {name: w.first_plan_cpu for name, w in trees.items()}
+        dlp = [n["log_posterior"] - o["log_posterior"] for o, n in zip(res["old"], res["new"])]
+        lp = {"median_new_minus_old": statistics.median(dlp), "within_0.1": sum(d > -0.1 for d in dlp),
+              "min_new_minus_old": min(dlp)}
         summary["dofs"][dof] = {"median": med, "ratio_of_medians": med["old"]["total"] / med["new"]["total"],
                                 "first_plan_cpu": first,
                                 "median_ratio": statistics.median(ratios), "max_dh_best": dh,
-                                "same_rank_order": same_rank, "same_best_start": same_best, "best_h_within_1e-4": close}
-        rows.append((dof, med, statistics.median(ratios), dh, same_rank, same_best, close, first))
+                                "same_rank_order": same_rank, "same_best_start": same_best, "best_h_within_1e-4": close,
+                                "best_log_posterior": lp}
+        rows.append((dof, med, statistics.median(ratios), dh, same_rank, same_best, close, first, lp))
     print("\n| DoF | stage | old median (s) | new median (s) | old / new |")
     print("|---|---|---:|---:|---:|")
     for dof, med, *_ in rows:
@@ -196,13 +220,18 @@ def main() -> None:
     print("\n| DoF | scenes | median of per-scene ratios old / new (total) | max abs diff of best h "
           "| best h within 1e-4 | same best start | same rank order of all starts |")
     print("|---|---:|---:|---:|---:|---:|---:|")
-    for dof, _, ratio, dh, same, best, close, _first in rows:
+    for dof, _, ratio, dh, same, best, close, *_ in rows:
         print(f"| {dof} | {args.scenes} | {ratio:.2f} | {dh:.2e} | {close} / {args.scenes} | {best} / {args.scenes} "
               f"| {same} / {args.scenes} |")
     print("\n| DoF | first plan of a process, thread CPU (s): old | new |")
     print("|---|---:|---:|")
-    for dof, *_, first in rows:
+    for dof, *_, first, _lp in rows:
         print(f"| {dof} | {first['old']:.3f} | {first['new']:.3f} |")
+    print("\n| DoF | best grasp's log posterior, new - old: median | worst | scenes within 0.1 nat |")
+    print("|---|---:|---:|---:|")
+    for dof, *_, lp in rows:
+        print(f"| {dof} | {lp['median_new_minus_old']:+.3f} | {lp['min_new_minus_old']:+.3f} | "
+              f"{lp['within_0.1']} / {args.scenes} |")
     os.unlink(fh.name)
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))

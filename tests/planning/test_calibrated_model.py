@@ -78,6 +78,15 @@ def test_without_a_calibrator_nothing_changes():
         meta = checkpoint.read_metadata(MODELS / name)
         assert meta["class"] == "GraspModel"
         assert meta["config"]["calibrator"]["kind"] == "isotonic" and meta["config"]["calibrator"]["n_fit"] >= 500
+    # the 6-DoF default also maps the grasps plan() optimised (issue 15, docs/BENCHMARKS.md 11.10):
+    # fitted on >= 500 executed MAP grasps, it reports a raw 0.99 well below the general map's number
+    meta = checkpoint.read_metadata(MODELS / "grasp6_r1")
+    general = calibrator_from_dict(meta["config"]["calibrator"])
+    optimum = calibrator_from_dict(meta["config"]["optimum_calibrator"])
+    assert meta["config"]["optimum_calibrator"]["kind"] == "isotonic" and optimum.n_fit >= 500
+    top = np.array([0.99])
+    assert float(optimum(top)[0]) < float(general(top)[0]) - 0.05
+    assert 0.5 < float(optimum(top)[0]) < 0.8
     # and a model given one reports g(raw) at the same h
     post.calibrator = IsotonicCalibrator().fit(np.linspace(0, 1, 40), np.arange(40) >= 20)
     rate = 0.3

@@ -107,7 +107,7 @@ rounds (docs/BENCHMARKS.md section 11.6)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "170088f14db3c952bf6aa685850325f9e62d544b157ba48e8d3f679c17e1dd53",
+    6: "aed38e37ae93efff3bcf15760ffe0206783b74835159b1a5e9cb509a785fb106",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
