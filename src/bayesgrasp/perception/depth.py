@@ -165,15 +165,20 @@ def validate_depth(depth: ArrayLike, *, units: Literal["m", "mm"] = "m", name: s
             "pass units='mm' to convert it, or pass float32 metres"
         )
     out = arr.astype(np.float64 if units == "mm" else np.float32, copy=True)
-    if bool(np.any(out < 0)) or bool(np.any(np.isneginf(out))):
+    if bool(np.any(out < 0)):  # (-inf < 0 too)
         raise ValueError(f"{name} holds negative depth values; depth must be >= 0 (0/NaN = missing)")
     valid = np.isfinite(out) & (out > 0)
-    n_valid = int(valid.sum())
+    n_valid = int(np.count_nonzero(valid))
     if n_valid == 0:
         raise ValueError(
             f"{name} has no valid pixel: all {out.size} pixels are missing (NaN, 0 or inf)"
         )
-    median = float(np.median(out[valid]))
+    if units == "m" and 2 * int(np.count_nonzero(out > MM_SUSPECT_MEDIAN_M)) < n_valid:
+        # Fewer than half of the valid values exceed the bound, so their median cannot: a count
+        # instead of the median's partial sort of every valid pixel (the common, metric case).
+        median = 0.0
+    else:
+        median = float(np.median(out[valid]))
     if units == "m" and median > MM_SUSPECT_MEDIAN_M:
         raise ValueError(
             f"{name} looks like millimetres, not metres: median valid depth is {median:.1f} "
@@ -185,8 +190,9 @@ def validate_depth(depth: ArrayLike, *, units: Literal["m", "mm"] = "m", name: s
                 f"{name} passed with units='mm' looks like metres: median valid depth is "
                 f"{median:.4g} (< {M_SUSPECT_MEDIAN_MM:g} mm). Pass units='m' for metres."
             )
-        out = out * 1e-3
-    out = np.where(valid, out, np.nan).astype(np.float32)
+        out = (out * 1e-3).astype(np.float32)
+    # ``out`` is this function's own float32 copy: mark the missing pixels in place.
+    out[~valid] = np.nan
     if is_torch:
         return torch.from_numpy(out).to(depth.device)
     return out
@@ -269,7 +275,8 @@ def depth_to_point_map(
                 )
             pts = torch.einsum("bij,bhwj->bhwi", T[:, :3, :3], pts) + T[:, None, None, :3, 3]
         else:
-            pts = pts @ T[:3, :3].T + T[:3, 3]
+            pts = pts @ T[:3, :3].T
+            pts += T[:3, 3]  # in the product's buffer (the same elementwise sums)
     pts = pts.to(torch.float32)
     if is_torch:
         return pts.to(depth.device)

@@ -161,18 +161,36 @@ def crop_box(
         ``(M, 3)`` kept points and the ``(N,)`` boolean mask that selects them.
     """
     p = as_points(points, allow_empty=True)
+    lo, hi = _check_box(low, high)
+    mask = _box_mask(p, lo, hi)
+    return p[mask], mask
+
+
+def _check_box(low: object, high: object) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`crop_box`'s corners as ``(3,)`` float64 arrays (ValueError unless low < high, no NaN)."""
     lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     if lo.shape != (3,) or hi.shape != (3,) or np.isnan(lo).any() or np.isnan(hi).any():
         raise ValueError(f"low and high must be 3 numbers each (+-inf allowed), got {low!r}, {high!r}")
     if not (lo < hi).all():
         raise ValueError(f"crop box needs low < high on every axis, got low={lo}, high={hi}")
-    # Axis by axis against float64 scalars: the same comparisons as one (N, 3) test in
-    # float64, without its (N, 3) float64 temporaries (~9x faster on a 640 x 480 view).
-    mask = np.ones(p.shape[0], dtype=bool)
-    for i in range(3):
+    return lo, hi
+
+
+def _box_mask(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``(N,)`` mask of the rows of ``(N, k)`` ``p`` (k >= len(lo)) inside ``[lo, hi]`` on the first len(lo) axes.
+
+    Axis by axis against float64 scalars (``lo[i]`` is a numpy float64, so a float32 column is
+    promoted: the same comparisons as one (N, 3) test in float64, without its (N, 3) float64
+    temporaries, ~9x faster on a 640 x 480 view). A NaN coordinate fails the test.
+    """
+    col = p[:, 0]
+    mask = col >= lo[0]
+    mask &= col <= hi[0]
+    for i in range(1, lo.shape[0]):
         col = p[:, i]
-        mask &= (col >= lo[i]) & (col <= hi[i])
-    return p[mask], mask
+        mask &= col >= lo[i]
+        mask &= col <= hi[i]
+    return mask
 
 
 def remove_table(
@@ -263,10 +281,17 @@ def fit_plane_ransac(
     n, a = n[ok], a[ok]
     d = -np.einsum("ij,ij->i", n, a)
     best_count, best = -1, 0
-    # Chunked so memory stays at ~chunk x N however many hypotheses are asked for.
+    # Chunked so memory stays at ~chunk x N however many hypotheses are asked for; the
+    # distances are made in place in the product's buffer and the inliers counted into a
+    # reused boolean buffer (the same numbers as ``(abs(p @ n.T + d) <= threshold).sum(0)``).
+    near = np.empty((p.shape[0], min(32, n.shape[0])), dtype=bool)
     for start in range(0, n.shape[0], 32):
-        dist = np.abs(p @ n[start : start + 32].T + d[start : start + 32])
-        counts = (dist <= threshold).sum(axis=0)
+        dist = p @ n[start : start + 32].T
+        dist += d[start : start + 32]
+        np.abs(dist, out=dist)
+        hit = near[:, : dist.shape[1]]
+        np.less_equal(dist, threshold, out=hit)
+        counts = np.count_nonzero(hit, axis=0)
         j = int(np.argmax(counts))
         if counts[j] > best_count:
             best_count, best = int(counts[j]), start + j

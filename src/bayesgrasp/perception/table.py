@@ -50,8 +50,9 @@ from bayesgrasp.perception.pointcloud import (
     CROP_HIGH,
     CROP_LOW,
     TABLE_HEIGHT,
+    _box_mask,
+    _check_box,
     as_points,
-    crop_box,
     fit_plane_ransac,
 )
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
@@ -143,6 +144,48 @@ def _known(normal: np.ndarray, height: float, camera: np.ndarray, n_inl: int, re
         fitted_offset=None if fitted is None else fitted[1], n_inliers=n_inl, residual=residual, fallback=True,
         reason=reason, camera=camera.copy(),
     )
+
+
+def _table_candidates(pmap: np.ndarray, n_t: np.ndarray, c: np.ndarray, s: float, band: float,
+                      lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The candidate table points of a point map: ``(M, 3)`` float64, in pixel order.
+
+    The points with finite z inside the xy box ``[lo, hi]`` whose implied scale
+    ``k = (n_t . c - n_t . p) / s`` (their scale if they lay on the known table) is within
+    ``band`` of 1: bit for bit ``p[(|k - 1| <= band) & in_box]`` of the float64 finite points
+    ``p``, computed cheaply.
+
+    Why it is the same: the box test runs first, on the stored (float32) columns against float64
+    bounds, which numpy promotes to float64 (exact), and a NaN / inf coordinate fails it or the
+    band test (NaN / inf k) as the finite filter removed it; only the box's survivors (~40 % of a
+    side view) are converted to float64. For the default table normal (0, 0, 1) ``p @ n_t`` is
+    exactly ``p[:, 2]`` (``0 * x + 0 * y + 1 * z`` rounds to z whatever the summation order), so
+    k is read off z. Another normal keeps the full product on every finite point, as before.
+
+    Args:
+        pmap: ``(H, W, 3)`` (or ``(N, 3)``) points, any float dtype.
+        n_t: ``(3,)`` unit table normal; c: ``(3,)`` camera centre; s: camera height above the table.
+        band: admitted ``|k - 1|``; lo, hi: ``(2,)`` float64 xy box.
+    """
+    p = pmap.reshape(-1, 3)
+    if n_t[0] == 0.0 and n_t[1] == 0.0 and n_t[2] == 1.0:
+        q = p[_box_mask(p, lo, hi)].astype(np.float64)
+        k_pt = (n_t @ c - q[:, 2]) / s
+    else:
+        q = p[np.isfinite(p[:, 2])].astype(np.float64)
+        k_pt = (n_t @ c - q @ n_t) / s
+        k_pt[~_box_mask(q, lo, hi)] = np.nan  # fails the band test below
+    k_pt -= 1.0
+    np.abs(k_pt, out=k_pt)
+    return q[k_pt <= band]
+
+
+def _inlier_rows(points: np.ndarray, normal: np.ndarray, offset: float, threshold: float) -> np.ndarray:
+    """``(N,)`` mask ``|points @ normal + offset| <= threshold`` of ``(N, 3)`` float64 points (in place, one temporary)."""
+    dist = points @ normal
+    dist += offset
+    np.abs(dist, out=dist)
+    return dist <= threshold
 
 
 #: :func:`estimate_table` options for a faster fit: the plane fitted to every second pixel of every
@@ -244,12 +287,7 @@ def estimate_table(
     pmap = depth_to_point_map(d, K, T) if point_map is None else point_map
     if fit_stride > 1:
         pmap = pmap[::fit_stride, ::fit_stride]
-    p = pmap.reshape(-1, 3)
-    p = p[np.isfinite(p[:, 2])].astype(np.float64)
-    # Each point's implied scale if it lay on the known table; the table's points share one k.
-    k_pt = (n_t @ c - p @ n_t) / s
-    band = max_scale_error + threshold / s
-    cand = p[(np.abs(k_pt - 1.0) <= band) & np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), axis=1)]
+    cand = _table_candidates(pmap, n_t, c, s, max_scale_error + threshold / s, lo, hi)
     if cand.shape[0] < min_inliers:
         return _known(n_t, table_height, c, int(cand.shape[0]), "too_few_table_points")
     fit_pts = cand if cand.shape[0] <= max_fit_points else cand[gen.choice(cand.shape[0], max_fit_points, replace=False)]
@@ -261,12 +299,10 @@ def estimate_table(
     normal, offset = plane.normal, plane.offset
     # Refine by least squares on every candidate within the threshold (twice: the subset's plane
     # is a hair off), keeping the normal on the table's side.
-    inl = np.zeros(cand.shape[0], dtype=bool)
     for _ in range(2):
-        inl = np.abs(cand @ normal + offset) <= threshold
-        if inl.sum() < 3:
+        pts = cand[_inlier_rows(cand, normal, offset, threshold)]
+        if pts.shape[0] < 3:
             break
-        pts = cand[inl]
         m = pts.mean(axis=0)
         # The plane's normal is the scatter matrix's eigenvector of the smallest eigenvalue (what
         # the SVD of the centred points gives, from a 3 x 3 matrix instead of an N x 3 one).
@@ -275,16 +311,17 @@ def estimate_table(
         nrm = vecs[:, 0]
         normal = nrm if nrm @ n_t >= 0 else -nrm
         offset = float(-normal @ m)
-    inl = np.abs(cand @ normal + offset) <= threshold
-    n_inl = int(inl.sum())
-    residual = float(np.sqrt(np.mean((cand[inl] @ normal + offset) ** 2))) if n_inl else float("nan")
+    # The final inliers, gathered once for the count, the residual and their centroid below.
+    pts = cand[_inlier_rows(cand, normal, offset, threshold)]
+    n_inl = int(pts.shape[0])
+    residual = float(np.sqrt(np.mean((pts @ normal + offset) ** 2))) if n_inl else float("nan")
     fitted = (normal.copy(), float(offset))
     if n_inl < min_inliers:
         return _known(n_t, table_height, c, n_inl, "too_few_inliers", fitted, residual)
     tilt = math.acos(min(1.0, float(normal @ n_t)))
     if tilt > max_tilt:
         return _known(n_t, table_height, c, n_inl, f"tilt_{math.degrees(tilt):.1f}deg", fitted, residual)
-    m = cand[inl].mean(axis=0)  # a point of the fitted plane
+    m = pts.mean(axis=0)  # a point of the fitted plane
     denom = float(n_t @ (c - m))
     if denom <= 1e-9:
         return _known(n_t, table_height, c, n_inl, "plane_behind_camera", fitted, residual)
@@ -365,15 +402,22 @@ def table_points(
                                **fit_options)  # type: ignore[arg-type]
     else:
         table = _known(np.array([0.0, 0.0, 1.0]), table_height, T[:3, 3].astype(np.float64), 0, "disabled")
+    # The whole map, missing pixels included: their NaN rows fail the crop test below, which
+    # drops them as the finite filter did, without a copy of every valid point first (and the
+    # point map needs no validation: every row is finite or NaN).
     p = pmap.reshape(-1, 3)
-    p = p[np.isfinite(p[:, 2])]
     if table.scale != 1.0:
-        # depth / k moves every point along its ray towards the camera centre c: c + (p - c) / k.
+        # depth / k moves every point along its ray towards the camera centre c: c + (p - c) / k
+        # (elementwise float32, in place in the difference's buffer; IEEE addition commutes).
         c = T[:3, 3].astype(np.float32)
-        p = c + (p - c) / np.float32(table.scale)
-    p, _ = crop_box(p, low, high)
-    p, _ = remove_table_plane(p, table, eps)
-    return p, table
+        p = p - c
+        p /= np.float32(table.scale)
+        p += c
+    lo, hi = _check_box(low, high)
+    p = p[_box_mask(p, lo, hi)]
+    if not (math.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
+    return p[table.distance(p) > eps], table
 
 
 @dataclass(frozen=True)
