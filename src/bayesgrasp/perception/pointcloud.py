@@ -163,7 +163,7 @@ def crop_box(
     p = as_points(points, allow_empty=True)
     lo, hi = _check_box(low, high)
     mask = _box_mask(p, lo, hi)
-    return p[mask], mask
+    return np.compress(mask, p, axis=0), mask  # (p[mask], 3-4x faster for (N, 3) rows)
 
 
 def _check_box(low: object, high: object) -> tuple[np.ndarray, np.ndarray]:
@@ -296,7 +296,7 @@ def fit_plane_ransac(
         if counts[j] > best_count:
             best_count, best = int(counts[j]), start + j
     inliers = np.abs(p @ n[best] + d[best]) <= threshold
-    normal, offset = _lstsq_plane(p[inliers]) if inliers.sum() >= 3 else (n[best], float(d[best]))
+    normal, offset = _lstsq_plane(np.compress(inliers, p, axis=0)) if inliers.sum() >= 3 else (n[best], float(d[best]))
     if up_v is not None and normal @ up_v < 0:
         normal, offset = -normal, -offset
     inliers = np.abs(p @ normal + offset) <= threshold

@@ -146,6 +146,10 @@ def _known(normal: np.ndarray, height: float, camera: np.ndarray, n_inl: int, re
     )
 
 
+# Rows are gathered with ``np.compress`` / ``np.take`` (the same copy as ``a[mask]`` / ``a[idx]``,
+# 3-4x faster for (N, 3) rows: numpy's boolean and integer row indexing is not specialised for them).
+
+
 def _table_candidates(pmap: np.ndarray, n_t: np.ndarray, c: np.ndarray, s: float, band: float,
                       lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """The candidate table points of a point map: ``(M, 3)`` float64, in pixel order.
@@ -169,15 +173,15 @@ def _table_candidates(pmap: np.ndarray, n_t: np.ndarray, c: np.ndarray, s: float
     """
     p = pmap.reshape(-1, 3)
     if n_t[0] == 0.0 and n_t[1] == 0.0 and n_t[2] == 1.0:
-        q = p[_box_mask(p, lo, hi)].astype(np.float64)
+        q = np.compress(_box_mask(p, lo, hi), p, axis=0).astype(np.float64)
         k_pt = (n_t @ c - q[:, 2]) / s
     else:
-        q = p[np.isfinite(p[:, 2])].astype(np.float64)
+        q = np.compress(np.isfinite(p[:, 2]), p, axis=0).astype(np.float64)
         k_pt = (n_t @ c - q @ n_t) / s
         k_pt[~_box_mask(q, lo, hi)] = np.nan  # fails the band test below
     k_pt -= 1.0
     np.abs(k_pt, out=k_pt)
-    return q[k_pt <= band]
+    return np.compress(k_pt <= band, q, axis=0)
 
 
 def _inlier_rows(points: np.ndarray, normal: np.ndarray, offset: float, threshold: float) -> np.ndarray:
@@ -290,7 +294,8 @@ def estimate_table(
     cand = _table_candidates(pmap, n_t, c, s, max_scale_error + threshold / s, lo, hi)
     if cand.shape[0] < min_inliers:
         return _known(n_t, table_height, c, int(cand.shape[0]), "too_few_table_points")
-    fit_pts = cand if cand.shape[0] <= max_fit_points else cand[gen.choice(cand.shape[0], max_fit_points, replace=False)]
+    fit_pts = cand if cand.shape[0] <= max_fit_points else \
+        np.take(cand, gen.choice(cand.shape[0], max_fit_points, replace=False), axis=0)
     try:
         plane = fit_plane_ransac(fit_pts, rng=gen, threshold=threshold, n_iterations=n_iterations,
                                  up=tuple(n_t), max_tilt=max_tilt)
@@ -300,7 +305,7 @@ def estimate_table(
     # Refine by least squares on every candidate within the threshold (twice: the subset's plane
     # is a hair off), keeping the normal on the table's side.
     for _ in range(2):
-        pts = cand[_inlier_rows(cand, normal, offset, threshold)]
+        pts = np.compress(_inlier_rows(cand, normal, offset, threshold), cand, axis=0)
         if pts.shape[0] < 3:
             break
         m = pts.mean(axis=0)
@@ -312,7 +317,7 @@ def estimate_table(
         normal = nrm if nrm @ n_t >= 0 else -nrm
         offset = float(-normal @ m)
     # The final inliers, gathered once for the count, the residual and their centroid below.
-    pts = cand[_inlier_rows(cand, normal, offset, threshold)]
+    pts = np.compress(_inlier_rows(cand, normal, offset, threshold), cand, axis=0)
     n_inl = int(pts.shape[0])
     residual = float(np.sqrt(np.mean((pts @ normal + offset) ** 2))) if n_inl else float("nan")
     fitted = (normal.copy(), float(offset))
@@ -364,7 +369,7 @@ def remove_table_plane(
     if not (math.isfinite(eps) and eps >= 0):
         raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
     mask = table.distance(p) > eps
-    return p[mask], mask
+    return np.compress(mask, p, axis=0), mask  # (p[mask], 3-4x faster for (N, 3) rows)
 
 
 def table_points(
@@ -407,17 +412,23 @@ def table_points(
     # point map needs no validation: every row is finite or NaN).
     p = pmap.reshape(-1, 3)
     if table.scale != 1.0:
-        # depth / k moves every point along its ray towards the camera centre c: c + (p - c) / k
-        # (elementwise float32, in place in the difference's buffer; IEEE addition commutes).
+        # depth / k moves every point along its ray towards the camera centre c: c + (p - c) / k,
+        # elementwise in float32, made column by column (a (N, 3) op broadcast against a (3,)
+        # vector runs numpy's loop 3 elements at a time) in one buffer (IEEE addition commutes).
         c = T[:3, 3].astype(np.float32)
-        p = p - c
-        p /= np.float32(table.scale)
-        p += c
+        k = np.float32(table.scale)
+        q = np.empty_like(p)
+        for i in range(3):
+            col = q[:, i]
+            np.subtract(p[:, i], c[i], out=col)
+            col /= k
+            col += c[i]
+        p = q
     lo, hi = _check_box(low, high)
-    p = p[_box_mask(p, lo, hi)]
+    p = np.compress(_box_mask(p, lo, hi), p, axis=0)
     if not (math.isfinite(eps) and eps >= 0):
         raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
-    return p[table.distance(p) > eps], table
+    return np.compress(table.distance(p) > eps, p, axis=0), table
 
 
 @dataclass(frozen=True)
