@@ -1,11 +1,11 @@
 """Issue 16: the per-view table stage, old code against new, in one process: not a test.
 
 "old" is the pipeline before the speed-up, kept verbatim in ``tests/perception/_table_reference.py``
-(``table_points`` and what it calls); "new" is the library. On each observation (the benchmark's
-pickled observations, ``--obs``, as ``bench_plan_speed.py`` builds them; else ``--scenes`` held-out
-packed scenes rendered as that script renders them: one side view, dex noise) it times, in thread
-CPU (``time.thread_time``: what other processes on a shared machine do not inflate), alternating
-old / new and swapping their order every time:
+(``table_points``, ``Observation.point_cloud`` and what they call); "new" is the library. On each
+observation (the benchmark's pickled observations, ``--obs``, as ``bench_plan_speed.py`` builds
+them; else ``--scenes`` held-out packed scenes rendered as that script renders them: one side
+view, dex noise) it times, in thread CPU (``time.thread_time``: what other processes on a shared
+machine do not inflate), alternating old / new and swapping their order every time:
 
 - ``point_cloud``: ``Observation.point_cloud(2048, rng=1)`` on a fresh observation (the
   observation caches its table views), i.e. the table fit, the correction, the crop, the table
@@ -13,7 +13,8 @@ old / new and swapping their order every time:
 - ``plan`` (``--dofs``, e.g. ``4,6``): a full ``plan(obs, model, generator=i)`` with the shipped
   model, on a fresh observation.
 
-"old" runs with ``bayesgrasp.planning.observation.table_points`` replaced by the reference. Every
+"old" runs with ``bayesgrasp.planning.observation.table_points`` and ``Observation.point_cloud``
+(which voxel-downsamples) replaced by the reference's. Every
 timed call is also an identity check: the clouds, each view's points and every ``TableEstimate``
 field must be bit for bit equal (and the plans' best ``h`` and start ranking); the script exits
 with status 1 otherwise. It prints the medians over observations x ``--repeats``.
@@ -94,6 +95,7 @@ def main() -> None:
 
     old = load_reference()
     impls = {"old": old.table_points, "new": obs_mod.table_points}
+    clouds = {"old": old.point_cloud, "new": obs_mod.Observation.point_cloud}
     if args.obs is not None:
         arrays = pickle.loads(args.obs.read_bytes())
     else:
@@ -103,6 +105,7 @@ def main() -> None:
 
     def run(name: str, i: int, call: Any) -> tuple[float, Any]:
         obs_mod.table_points = impls[name]
+        obs_mod.Observation.point_cloud = clouds[name]
         try:
             o = bps.planning_observation_from(arrays[i])
             c = time.thread_time()
@@ -110,6 +113,7 @@ def main() -> None:
             return time.thread_time() - c, (out, o.table_views())
         finally:
             obs_mod.table_points = impls["new"]
+            obs_mod.Observation.point_cloud = clouds["new"]
 
     def cloud(o: Any) -> Any:
         try:

@@ -3,7 +3,8 @@ reference that ``test_table_identity.py`` and ``benchmarks/bench_table_speed.py`
 against bit for bit.  Not part of the library: do not import it from ``src``.
 
 Copied functions: ``depth.validate_depth``, ``depth.depth_to_point_map``, ``pointcloud.crop_box``,
-``pointcloud._lstsq_plane``, ``pointcloud.fit_plane_ransac``, ``table.estimate_table``,
+``pointcloud._lstsq_plane``, ``pointcloud.fit_plane_ransac``, ``pointcloud.voxel_downsample``,
+``table.estimate_table``, ``table.detect_in_views``, ``Observation.point_cloud`` (as a function),
 ``table.remove_table_plane``, ``table.table_points``; the helpers they share with the library
 (``check_intrinsics``, ``check_transform``, ``_pixel_rays``, ``as_points``, ``_as_vec3``, ``_unit``,
 ``_known`` ...) are unchanged by issue 16 and imported.
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ from bayesgrasp.perception.depth import (
 )
 from bayesgrasp.perception.pointcloud import CROP_HIGH, CROP_LOW, TABLE_HEIGHT, PlaneFit, _as_vec3, as_points
 from bayesgrasp.perception.table import DEFAULT_TABLE_SEED, TABLE_REGION_MARGIN, TableEstimate, _check_positive, _known, _unit
+from bayesgrasp.perception.pointcloud import N_POINTS, resample_points
+from bayesgrasp.perception.table import DETECTION_VOXEL, ObjectDetection, detect_objects
+from bayesgrasp.planning import observation as _obs
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
 
@@ -459,3 +463,123 @@ def table_points(
     p, _ = crop_box(p, low, high)
     p, _ = remove_table_plane(p, table, eps)
     return p, table
+
+
+def voxel_downsample(
+    points: np.ndarray | torch.Tensor,
+    voxel_size: float,
+    *,
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Replace the points of each occupied voxel by their centroid.
+
+    Args:
+        points: ``(N, 3)``.
+        voxel_size: cube side (m), > 0.
+        origin: a voxel corner; voxels are ``origin + voxel_size * [i, i + 1)``.
+
+    Returns:
+        ``(M, 3)`` centroids, one per occupied voxel, sorted by voxel index
+        (deterministic).
+    """
+    p = as_points(points, allow_empty=True)
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size must be finite and > 0, got {voxel_size}")
+    if p.shape[0] == 0:
+        return p.copy()
+    keys = np.floor((p - _as_vec3(origin, "origin")) / voxel_size).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((counts.shape[0], 3), dtype=np.float64)
+    np.add.at(sums, inverse, p.astype(np.float64))
+    return (sums / counts[:, None]).astype(p.dtype)
+
+
+def detect_in_views(
+    view_points: Sequence[np.ndarray],
+    tables: Sequence[TableEstimate],
+    *,
+    voxel_size: float = DETECTION_VOXEL,
+    **detect_options: object,
+) -> ObjectDetection:
+    """:func:`detect_objects` on the views' points above the table, each voxel-downsampled.
+
+    The one decision "is there anything to grasp?" of both observations (planning
+    and benchmark), independent of the caller's own voxel size.
+
+    Args:
+        view_points: per view, ``(N_i, 3)`` points above that view's table (from :func:`table_points`).
+        tables: the views' :class:`TableEstimate` (heights are taken above each view's plane).
+        voxel_size: voxel (m) applied per view before clustering.
+        **detect_options: ``cluster_radius``, ``min_points``, ``min_height``, ``min_size``.
+    """
+    if len(view_points) != len(tables):
+        raise ValueError(f"{len(view_points)} point sets for {len(tables)} table estimates")
+    pts, hts = [], []
+    for p, table in zip(view_points, tables):
+        p = as_points(p, allow_empty=True)
+        if p.shape[0] == 0:
+            continue
+        v = voxel_downsample(p, voxel_size).astype(np.float64)
+        pts.append(v)
+        hts.append(table.distance(v))
+    if not pts:
+        return detect_objects(np.zeros((0, 3)), **detect_options)  # type: ignore[arg-type]
+    return detect_objects(np.concatenate(pts), height=np.concatenate(hts), **detect_options)  # type: ignore[arg-type]
+
+
+# Observation.point_cloud (a method there: call it as point_cloud(observation, ...)).
+def point_cloud(
+    self: Any,
+    n_points: int = N_POINTS,
+    *,
+    rng: NumpySeedLike,
+    voxel_size: float = 0.003,
+    low: Sequence[float] = CROP_LOW,
+    high: Sequence[float] = CROP_HIGH,
+    table_height: float = TABLE_HEIGHT,
+    estimate_table: bool | None = None,
+    table_seed: int | None = None,
+    require_object: bool = True,
+) -> np.ndarray:
+    """The network input P: (n_points, 3) float32 in the workspace frame.
+
+    Args:
+        n_points: output size.
+        rng: the resampling seed (the table fit has its own ``table_seed``).
+        voxel_size: per-view voxel downsampling (m).
+        low, high, table_height, estimate_table, table_seed: see :meth:`table_views`.
+        require_object: raise :class:`EmptyObservationError` when
+            :func:`~bayesgrasp.perception.table.detect_objects` finds no object
+            (default); False only refuses an empty cloud.
+
+    Raises:
+        EmptyObservationError: nothing to grasp (``reason`` says which case).
+    """
+    if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size must be finite and > 0, got {voxel_size!r}")
+    views, tables = self.table_views(low=low, high=high, table_height=table_height,
+                                     estimate_table=estimate_table, table_seed=table_seed)
+    where = f"(low={tuple(low)}, high={tuple(high)}, table z={table_height}, table scale per view " \
+            f"{[round(t.scale, 4) for t in tables]})"
+    if not any(p.shape[0] for p in views):
+        raise _obs.EmptyObservationError(
+            f"nothing to grasp: no observed point lies inside the workspace crop above the table {where}",
+            reason="no_points",
+        )
+    if require_object:
+        found = detect_in_views(views, tables)
+        if not found.found:
+            raise _obs.EmptyObservationError(
+                f"nothing to grasp: no object stands above the table {where}: {found.describe()}",
+                reason="nothing_to_grasp", detection=found,
+            )
+    parts = []
+    for p in views:
+        if p.shape[0] == 0:
+            continue
+        if voxel_size is not None:
+            p = voxel_downsample(p, float(voxel_size))
+        parts.append(np.asarray(p, dtype=np.float64))
+    points = np.concatenate(parts)
+    return resample_points(points, n_points, rng=numpy_rng(rng)).astype(np.float32)

@@ -2,13 +2,13 @@
 
 Every :class:`TableEstimate` field and every returned array (values with ``np.array_equal``, and
 dtype) of ``estimate_table``, ``table_points``, ``remove_table_plane``, ``crop_box``,
-``fit_plane_ransac``, ``depth_to_point_map`` / ``validate_depth`` and ``Observation.table_views``
-/ ``point_cloud``, on analytic 640 x 480 benchmark-camera views: packed boxes and spheres, with
-and without dex noise, empty tables, lone low and flat objects, fallbacks (scale out of bounds,
-no table in view, all-missing), a tilted table normal (the general candidate path), the fast fit
-(stride 2), a crop box given as a Python tuple and VGN's circle of views.
-(``benchmarks/bench_table_speed.py --check`` runs the same comparison and ``plan()`` on the
-benchmark's pickled observations.)
+``fit_plane_ransac``, ``depth_to_point_map`` / ``validate_depth``, ``voxel_downsample``,
+``detect_in_views`` and ``Observation.table_views`` / ``point_cloud``, on analytic 640 x 480
+benchmark-camera views: packed boxes and spheres, with and without dex noise, empty tables, lone low
+and flat objects, fallbacks (scale out of bounds, no table in view, all-missing), a tilted table
+normal (the general candidate path), the fast fit (stride 2), a crop box given as a Python tuple and
+VGN's circle of views. (``benchmarks/bench_table_speed.py`` runs the same comparison,
+and ``plan()``'s, on the benchmark's pickled observations.)
 """
 
 from __future__ import annotations
@@ -152,6 +152,20 @@ def test_point_map_and_the_point_functions_are_unchanged():
         assert_same_array(a.inliers, b.inliers)
 
 
+def test_voxel_downsample_is_unchanged():
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(1, 30_000))
+        p = rng.random((n, 3)) * rng.choice([0.01, 0.3, 2.0]) - rng.random() * 0.5
+        p = p.astype(np.float32 if trial % 2 else np.float64)
+        size, origin = float(rng.choice([0.003, 0.01, 0.0005])), tuple(rng.normal(size=3) * 0.1)
+        assert_same_array(old.voxel_downsample(p, size, origin=origin), pc.voxel_downsample(p, size, origin=origin))
+    far = np.array([[0.0, 0.0, 0.0], [1e15, -1e15, 1e15], [0.0, 0.0, 0.0]])  # too many voxels for one int64 index
+    assert_same_array(old.voxel_downsample(far, 1e-3), pc.voxel_downsample(far, 1e-3))
+    empty = np.zeros((0, 3), np.float32)
+    assert_same_array(old.voxel_downsample(empty, 0.003), pc.voxel_downsample(empty, 0.003))
+
+
 def test_validation_errors_are_unchanged():
     with pytest.raises(ValueError, match="millimetres"):
         depth_mod.validate_depth(VIEWS["empty"] * 1000)
@@ -169,26 +183,28 @@ def test_validation_errors_are_unchanged():
 
 def _same_observation_outputs(depths: np.ndarray, Ks: np.ndarray, Ts: np.ndarray,
                               monkeypatch: pytest.MonkeyPatch) -> None:
-    outputs = []
-    for impl in (old.table_points, tbl.table_points):
-        monkeypatch.setattr(obs_mod, "table_points", impl)
-        o = Observation(depths, Ks, Ts)
-        parts, tables = o.table_views()
-        try:
-            cloud = o.point_cloud(2048, rng=1)
-        except obs_mod.EmptyObservationError as e:
-            cloud = e.reason
-        outputs.append((parts, tables, cloud, o.metadata["table"]))
-    (pa, ta, ca, ma), (pb, tb, cb, mb) = outputs
-    assert len(pa) == len(pb) and ma == mb
-    for a, b in zip(pa, pb):
-        assert_same_array(a, b)
-    for a, b in zip(ta, tb):
-        assert_same_estimate(a, b)
-    if isinstance(ca, str):
-        assert ca == cb
-    else:
-        assert_same_array(ca, cb)
+    for options in ({}, {"voxel_size": 0.005}, {"voxel_size": None, "require_object": False}, {"n_points": 100}):
+        outputs = []
+        for impl, cloud_of in ((old.table_points, old.point_cloud), (tbl.table_points, Observation.point_cloud)):
+            monkeypatch.setattr(obs_mod, "table_points", impl)
+            o = Observation(depths, Ks, Ts)
+            parts, tables = o.table_views()
+            try:
+                cloud = cloud_of(o, **{"n_points": 2048, **options}, rng=1)
+            except obs_mod.EmptyObservationError as e:
+                cloud = e.reason
+            outputs.append((parts, tables, cloud, o.metadata["table"]))
+        (pa, ta, ca, ma), (pb, tb, cb, mb) = outputs
+        assert len(pa) == len(pb) and ma == mb
+        for a, b in zip(pa, pb):
+            assert_same_array(a, b)
+        for a, b in zip(ta, tb):
+            assert_same_estimate(a, b)
+        if isinstance(ca, str):
+            assert ca == cb
+        else:
+            assert_same_array(ca, cb)
+        assert old.detect_in_views(pa, ta) == tbl.detect_in_views(pb, tb)
 
 
 @pytest.mark.parametrize("name", ["packed0_dex", "low_dex", "empty_dex", "flat_dex"])

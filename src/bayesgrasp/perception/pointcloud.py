@@ -396,10 +396,23 @@ def voxel_downsample(
     if p.shape[0] == 0:
         return p.copy()
     keys = np.floor((p - _as_vec3(origin, "origin")) / voxel_size).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    low, high = keys.min(axis=0), keys.max(axis=0)
+    span = [int(h) - int(lo) + 1 for lo, h in zip(low, high)]  # Python ints: no overflow
+    if span[0] * span[1] * span[2] < 2**62:
+        # One int64 per voxel, its mixed-radix index (i, j, k) -> (i * span_j + j) * span_k + k, which
+        # orders voxels as np.unique(axis=0) does (lexicographically): the same unique voxels,
+        # inverse and counts from a 1-D sort, ~10x faster than the sort of (N, 3) rows.
+        k = keys - low
+        flat = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    else:
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
-    sums = np.zeros((counts.shape[0], 3), dtype=np.float64)
-    np.add.at(sums, inverse, p.astype(np.float64))
+    # Per voxel and axis, bincount adds the float64 coordinates in input order from 0.0: the same
+    # sums as np.add.at(zeros, inverse, p) (~3x faster).
+    sums = np.empty((counts.shape[0], 3), dtype=np.float64)
+    for j in range(3):
+        sums[:, j] = np.bincount(inverse, weights=p[:, j], minlength=counts.shape[0])
     return (sums / counts[:, None]).astype(p.dtype)
 
 

@@ -185,7 +185,7 @@ def _table_candidates(pmap: np.ndarray, n_t: np.ndarray, c: np.ndarray, s: float
 
 
 def _inlier_rows(points: np.ndarray, normal: np.ndarray, offset: float, threshold: float) -> np.ndarray:
-    """``(N,)`` mask ``|points @ normal + offset| <= threshold`` of ``(N, 3)`` float64 points (in place, one temporary)."""
+    """``(N,)`` mask ``|points @ normal + offset| <= threshold`` of ``(N, 3)`` float64 points (one temporary)."""
     dist = points @ normal
     dist += offset
     np.abs(dist, out=dist)
@@ -548,6 +548,33 @@ def detect_objects(
 DETECTION_VOXEL = 0.003
 
 
+def _voxel_views(view_points: Sequence[np.ndarray], voxel_size: float) -> list[np.ndarray]:
+    """Per view, ``(N_i, 3)`` points -> their ``(M_i, 3)`` voxel centroids (input dtype; an empty view stays empty)."""
+    from bayesgrasp.perception.pointcloud import voxel_downsample
+
+    out = []
+    for p in view_points:
+        p = as_points(p, allow_empty=True)
+        out.append(voxel_downsample(p, voxel_size) if p.shape[0] else p)
+    return out
+
+
+def _detect_in_voxel_views(
+    voxels: Sequence[np.ndarray], tables: Sequence[TableEstimate], **detect_options: object
+) -> ObjectDetection:
+    """:func:`detect_in_views` on views already voxel-downsampled (``(M_i, 3)`` each, from :func:`_voxel_views`)."""
+    pts, hts = [], []
+    for v, table in zip(voxels, tables):
+        if v.shape[0] == 0:
+            continue
+        v = v.astype(np.float64)
+        pts.append(v)
+        hts.append(table.distance(v))
+    if not pts:
+        return detect_objects(np.zeros((0, 3)), **detect_options)  # type: ignore[arg-type]
+    return detect_objects(np.concatenate(pts), height=np.concatenate(hts), **detect_options)  # type: ignore[arg-type]
+
+
 def detect_in_views(
     view_points: Sequence[np.ndarray],
     tables: Sequence[TableEstimate],
@@ -566,18 +593,6 @@ def detect_in_views(
         voxel_size: voxel (m) applied per view before clustering.
         **detect_options: ``cluster_radius``, ``min_points``, ``min_height``, ``min_size``.
     """
-    from bayesgrasp.perception.pointcloud import voxel_downsample
-
     if len(view_points) != len(tables):
         raise ValueError(f"{len(view_points)} point sets for {len(tables)} table estimates")
-    pts, hts = [], []
-    for p, table in zip(view_points, tables):
-        p = as_points(p, allow_empty=True)
-        if p.shape[0] == 0:
-            continue
-        v = voxel_downsample(p, voxel_size).astype(np.float64)
-        pts.append(v)
-        hts.append(table.distance(v))
-    if not pts:
-        return detect_objects(np.zeros((0, 3)), **detect_options)  # type: ignore[arg-type]
-    return detect_objects(np.concatenate(pts), height=np.concatenate(hts), **detect_options)  # type: ignore[arg-type]
+    return _detect_in_voxel_views(_voxel_views(view_points, voxel_size), tables, **detect_options)

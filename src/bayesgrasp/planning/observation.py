@@ -64,7 +64,15 @@ from bayesgrasp.perception.pointcloud import (
     resample_points,
     voxel_downsample,
 )
-from bayesgrasp.perception.table import ObjectDetection, TableEstimate, detect_in_views, table_points
+from bayesgrasp.perception.table import (
+    DETECTION_VOXEL,
+    ObjectDetection,
+    TableEstimate,
+    _detect_in_voxel_views,
+    _voxel_views,
+    detect_in_views,
+    table_points,
+)
 from bayesgrasp.perception.tsdf import TSDFVolume
 from bayesgrasp.rng import NumpySeedLike, numpy_rng
 
@@ -395,18 +403,24 @@ class Observation:
                 f"nothing to grasp: no observed point lies inside the workspace crop above the table {where}",
                 reason="no_points",
             )
+        detection_voxels = None
         if require_object:
-            found = detect_in_views(views, tables)
+            detection_voxels = _voxel_views(views, DETECTION_VOXEL)
+            found = _detect_in_voxel_views(detection_voxels, tables)
             if not found.found:
                 raise EmptyObservationError(
                     f"nothing to grasp: no object stands above the table {where}: {found.describe()}",
                     reason="nothing_to_grasp", detection=found,
                 )
+        # The detection's voxels are the cloud's when the voxel sizes agree (the default): made once.
+        reuse = detection_voxels is not None and voxel_size is not None and float(voxel_size) == DETECTION_VOXEL
         parts = []
-        for p in views:
+        for i, p in enumerate(views):
             if p.shape[0] == 0:
                 continue
-            if voxel_size is not None:
+            if reuse:
+                p = detection_voxels[i]
+            elif voxel_size is not None:
                 p = voxel_downsample(p, float(voxel_size))
             parts.append(np.asarray(p, dtype=np.float64))
         points = np.concatenate(parts)
