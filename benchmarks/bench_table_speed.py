@@ -16,7 +16,8 @@ machine do not inflate), alternating old / new and swapping their order every ti
 "old" runs with ``bayesgrasp.planning.observation.table_points`` and ``Observation.point_cloud``
 (which voxel-downsamples) replaced by the reference's. Every
 timed call is also an identity check: the clouds, each view's points and every ``TableEstimate``
-field must be bit for bit equal (and the plans' best ``h`` and start ranking); the script exits
+field must be bit for bit equal (and the plans' ranked grasps' ``h``, prior values and start
+ranking); the script exits
 with status 1 otherwise. It prints the medians over observations x ``--repeats``.
 
 Run:  PYTHONPATH=src OMP_NUM_THREADS=1 python benchmarks/bench_table_speed.py \\
@@ -157,8 +158,10 @@ def main() -> None:
                     for name in order:
                         times[name].append(res[name][0])
                     (pa, va), (pb, vb) = res["old"][1], res["new"][1]
-                    if not (exact(pa.best.h, pb.best.h) and exact(pa.map_result.start_index, pb.map_result.start_index)
-                            and views_equal(va, vb)):
+                    same = len(pa.grasps) == len(pb.grasps) and all(exact(x.h, y.h) for x, y in zip(pa.grasps, pb.grasps))
+                    same = same and exact(pa.prior_values, pb.prior_values)
+                    same = same and exact(pa.map_result.start_index, pb.map_result.start_index)
+                    if not (same and views_equal(va, vb)):
                         ok = False
                         print(f"MISMATCH plan dof {dof} observation {i}")
             rows.append((f"plan, {dof}-DoF", times))
