@@ -39,8 +39,11 @@ from bayesgrasp.planning.planner import plan_posterior
 from bayesgrasp.planning.posterior import GraspPosterior
 from bayesgrasp.rng import SeedLike, torch_generator
 
-__all__ = ["CellTargets", "TeacherScene", "cell_targets", "encode_planes", "head_loss", "stack_targets", "teacher_scene",
+__all__ = ["TEACHER_STEPS", "CellTargets", "TeacherScene", "cell_targets", "encode_planes", "head_loss", "stack_targets", "teacher_scene",
            "train_head"]
+
+#: Optimiser steps of the teacher's full MAP plans (the shipped heads were distilled from 25-step plans).
+TEACHER_STEPS = 25
 
 
 @dataclass
@@ -75,13 +78,16 @@ def teacher_scene(posterior: GraspPosterior, *, generator: SeedLike, n_prior: in
         posterior: the observation's grasp posterior.
         generator: the only randomness (prior draws first, then the plan's).
         n_prior: prior draws scored in one batch.
-        plan_options: options of :func:`~bayesgrasp.planning.planner.plan_posterior` (default its defaults).
+        plan_options: options of :func:`~bayesgrasp.planning.planner.plan_posterior` (default its defaults,
+            with :data:`TEACHER_STEPS` optimiser steps).
     """
     g = torch_generator(generator)
     h0 = posterior.posterior.sample_prior(n_prior, generator=g)
     with torch.no_grad():
         v0 = posterior.log_prob(h0)
-    plan = plan_posterior(posterior, generator=g, **(plan_options or {}))
+    # The shipped heads were distilled from 25-step teacher plans for both DoFs (before the 4-DoF planner's
+    # default became 15 steps): kept so that their documented commands reproduce them.
+    plan = plan_posterior(posterior, generator=g, **{"steps": TEACHER_STEPS, **(plan_options or {})})
     pts = plan.map_result.points.detach().to(h0.dtype)
     vals = plan.map_result.values.detach().to(v0.dtype)
     h = torch.cat([h0, pts])

@@ -74,6 +74,7 @@ from bayesgrasp.planning.posterior import (
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
+    "DEFAULT_STEPS",
     "Grasp",
     "GraspPlan",
     "check_point_cloud",
@@ -276,6 +277,13 @@ def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: Succes
     return grasps
 
 
+#: Riemannian Adam steps of the full MAP planner per DoF (``plan_posterior(steps=None)``): the 4-DoF
+#: posterior (R^3 x S^1) reaches its optimum in 15 (median 0.014 nat below 25 steps on 30 held-out
+#: scenes, every scene within 0.1 nat; the same benchmark success on 300 paired pile rounds,
+#: docs/BENCHMARKS.md 12.9), the 6-DoF one (R^3 x S^3) needs 25 (0.06 nat lost at 15).
+DEFAULT_STEPS: dict[int, int] = {4: 15, 6: 25}
+
+
 def plan_posterior(
     posterior: GraspPosterior,
     *,
@@ -284,7 +292,7 @@ def plan_posterior(
     prior_weight: float = 1.0,
     n_prior: int = 1000,
     k: int = 10,
-    steps: int = 25,
+    steps: int | None = None,
     method: str = "adam",
     step_sizes: float | Sequence[float] | None = None,
     normalize: bool = False,
@@ -312,11 +320,13 @@ def plan_posterior(
             between a tempered prior, docs/BENCHMARKS.md section 11.8).  The reported
             ``log_posterior`` of each grasp is then that objective, and posterior samples, if
             asked for, are drawn from the tempered density r p^w.
-        n_prior, k, steps: prior draws, optimised starts, optimiser steps.  The
-            defaults 1000 / 10 / 25 plan in about a quarter of the time of the seed's
-            Ch. 10 recipe 1800 / 20 / 100; 1000 / 10 / 50 (the default before issue 16) had the
-            same first-grasp success on held-out scenes (docs/BENCHMARKS.md, section 6), and
-            25 steps the same benchmark success on the same rounds (section 12); pass the
+        n_prior, k, steps: prior draws, optimised starts, optimiser steps; ``steps`` None
+            (default) is :data:`DEFAULT_STEPS` for the posterior's DoF (15 for 4-DoF, 25 for
+            6-DoF).  The defaults 1000 / 10 / 25 plan in about a quarter of the time of the
+            seed's Ch. 10 recipe 1800 / 20 / 100; 1000 / 10 / 50 (the default before issue 16)
+            had the same first-grasp success on held-out scenes (docs/BENCHMARKS.md, section 6),
+            25 steps the same benchmark success on the same rounds (section 12), and for 4-DoF
+            15 steps too (section 12.9; 6-DoF loses 0.06 nat of log posterior at 15); pass the
             seed's for the seed's.
         method, step_sizes, normalize: see :func:`~bayesgrasp.inference.map.find_map`;
             the default is Riemannian Adam with learning rates 0.008 m and
@@ -344,6 +354,8 @@ def plan_posterior(
     """
     if not isinstance(posterior, GraspPosterior):
         raise TypeError(f"posterior must be a GraspPosterior, got {type(posterior).__name__}")
+    if steps is None:
+        steps = DEFAULT_STEPS.get(posterior.dof, 25)
     for name, value, low in (("n_prior", n_prior, 1), ("k", k, 1), ("steps", steps, 0), ("n_alternatives", n_alternatives, 1),
                              ("n_success_samples", 2 if n_success_samples is None else n_success_samples, 2),
                              ("n_posterior_samples", n_posterior_samples, 0)):
