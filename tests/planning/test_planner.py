@@ -127,6 +127,21 @@ def test_alternatives_are_distinct_and_deterministic():
             assert far or turned
 
 
+@pytest.mark.parametrize("dof", [4, 6])
+def test_default_steps_depend_on_the_dof(dof):
+    """steps=None runs DEFAULT_STEPS[dof] optimiser steps (15 for 4-DoF, 25 for 6-DoF; docs/BENCHMARKS.md 12.9)."""
+    from bayesgrasp.planning.planner import DEFAULT_STEPS
+
+    assert DEFAULT_STEPS == {4: 15, 6: 25}
+    post = analytic_posterior(dof)
+    opts = dict(n_prior=200, k=4, n_success_samples=200)
+    default = plan_posterior(post, generator=3, **opts)
+    same = plan_posterior(post, generator=3, steps=DEFAULT_STEPS[dof], **opts)
+    other = plan_posterior(post, generator=3, steps=DEFAULT_STEPS[dof] + 10, **opts)
+    assert torch.equal(default.best.h, same.best.h)
+    assert not torch.equal(default.best.h, other.best.h)
+
+
 def test_prior_weight_interpolates_between_the_mle_and_the_map():
     post = analytic_posterior(4)
     opts = dict(generator=3, n_success_samples=200, steps=20, n_alternatives=3)
