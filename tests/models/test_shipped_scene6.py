@@ -38,6 +38,8 @@ def test_shipped_planner_plans_inside_the_object_box_in_the_world_frame():
 
     model = models.load_default_scene6_model()
     objects = get_object_set("vgn_packed_test")
+    from bayesgrasp.planning.scene6 import observe_tsdf
+
     with open_scene(2_000_003, objects, 4, 0.25) as scene:  # an unseen object, an evaluation seed
         obs = Observation(scene.observation.depth, scene.observation.K, scene.observation.T_world_camera)
         out = plan(obs, model, generator=0, n_prior=300, steps=30)
@@ -46,6 +48,15 @@ def test_shipped_planner_plans_inside_the_object_box_in_the_world_frame():
         assert np.all(g.position >= out.box_low - 1e-6) and np.all(g.position <= out.box_high + 1e-6)
         assert np.allclose(out.box_low, scene.box_low) and np.allclose(out.box_high, scene.box_high)
         assert np.allclose(g.T_world_grasp, grasp_frame(g.h)) and np.isclose(np.linalg.det(g.T_world_grasp[:3, :3]), 1.0)
+        # Every grasp reports the calibrated p(S=1 | h, V) of the members' mean, and the members' spread.
+        with torch.no_grad():
+            sp = model.success_probability(torch.stack([x.h for x in out.grasps]),
+                                           model.ensemble.embed_x(observe_tsdf(obs)[2]))
+        for i, x in enumerate(out.grasps):
+            assert 0.0 <= x.success_probability <= 1.0 and x.success_probability_spread >= 0.0
+            assert np.isclose(x.success_probability, model.calibrator(x.success_probability_raw), atol=1e-6)
+            assert np.isclose(x.success_probability, float(sp.calibrated[i]), atol=1e-5)
+            assert np.isclose(x.success_probability_spread, float(sp.spread[i]), atol=1e-5)
         values = [x.log_posterior for x in out.grasps]
         assert values == sorted(values, reverse=True)
         # A MAP: no prior sample scores higher (the prior is the one the plan reports).
@@ -62,3 +73,24 @@ def test_shipped_planner_plans_inside_the_object_box_in_the_world_frame():
     moved = Observation(obs.depth, obs.K, np.einsum("ij,vjk->vik", T_ww, obs.T_world_camera), T_world_workspace=T_ww)
     g2 = plan(moved, model, generator=0, n_prior=300, steps=30).grasps[0]
     assert np.allclose(g2.T_world_grasp, T_ww @ g.T_world_grasp, atol=1e-4)
+
+
+def test_shipped_scene6_model_carries_an_isotonic_calibrator_and_nothing_else_changed():
+    from bayesgrasp.inference.calibration import IsotonicCalibrator
+
+    model = models.load_default_scene6_model()
+    assert isinstance(model.calibrator, IsotonicCalibrator) and model.calibrator.n_fit > 1000
+    p = np.linspace(0.0, 1.0, 101)
+    q = model.calibrator(p)
+    assert np.all((q >= 0) & (q <= 1)) and np.all(np.diff(q) >= -1e-12)
+    # Without its calibrator the JSON is the uncalibrated model's (issue 15 added that field only).
+    meta = checkpoint.read_metadata(models.DEFAULT_SCENE6_STEM)
+    del meta["config"]["calibrator"]
+    assert checkpoint.content_checksum(meta) == "09e1b94edc350dddb4177a42168b3303eaefb90f499183b01f16074c613fb9da"
+    # Without a calibrator the model reports the raw number.
+    model.calibrator = None
+    h = torch.tensor([[0.15, 0.15, 0.06, 1.0, 0.0, 0.0, 0.0]])
+    x = torch.cat([torch.zeros(40 ** 3), torch.tensor([0.15, 0.15, 0.05, 0.0])])
+    with torch.no_grad():
+        sp = model.success_probability(h, model.ensemble.embed_x(x))
+    assert torch.equal(sp.calibrated, sp.raw) and 0.0 <= float(sp.raw) <= 1.0

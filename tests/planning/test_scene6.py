@@ -1,5 +1,6 @@
 """Ch. 8 planning: the box-conditioned prior, the grasp frame, the batched gd MAP / MLE with replans."""
 
+import json
 import math
 
 import numpy as np
@@ -76,3 +77,108 @@ def test_map_and_mle_improve_on_their_starts_stay_in_the_box_and_batching_change
         optimise_scene6(_toy_log_ratio, prior, [True, False], generators=[1])
     with pytest.raises(ValueError, match="n_starts"):
         optimise_scene6(_toy_log_ratio, prior, [True], n_prior=3, n_starts=4, generators=[1])
+
+
+# ------------------------------------------------------------------ success probability (issue 15)
+def _tiny_scene6_model(base_rates=(0.1, 0.3, 0.6), seed: int = 0):
+    from bayesgrasp.nre.scene6 import TSDFRatio, tsdf_ensemble
+    from bayesgrasp.planning.scene6 import Scene6Model
+
+    members = [TSDFRatio(channels=(1, 1, 1, 1), embed_dim=3, hidden=(8,), base_rate=b, seed=seed + k)
+               for k, b in enumerate(base_rates)]
+    return Scene6Model(tsdf_ensemble(members)).eval()
+
+
+def _tiny_inputs(model, n_obs: int = 2, n_h: int = 5, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.cat([torch.rand(n_obs, 40 ** 3, generator=g),
+                   torch.tensor([[0.15, 0.15, 0.05, 0.3]]).expand(n_obs, 4)], dim=-1)
+    h = scene_prior(LOW, HIGH, 8.0).sample((n_h,), generator=g)
+    with torch.no_grad():
+        emb = model.ensemble.embed_x(x)
+    return h, emb
+
+
+def test_success_probability_is_the_members_mean_of_the_hand_computed_form_and_in_the_unit_interval():
+    model = _tiny_scene6_model()
+    h, emb = _tiny_inputs(model)
+    with torch.no_grad():
+        sp = model.success_probability(h[:, None, :], emb)  # (5, 1, 7) x (2, K (E + 4)) -> (5, 2)
+        assert sp.raw.shape == sp.calibrated.shape == sp.spread.shape == (5, 2)
+        assert sp.members.shape == sp.members_raw.shape == (3, 5, 2)
+        parts = emb.split([m.x_embedded_features for m in model.ensemble.members], dim=-1)
+        hand = []
+        for m, e in zip(model.ensemble.members, parts):
+            logit = m.logit_embedded(h[:, None, :], e).double()
+            pi = float(m.base_rate)
+            hand.append(1.0 / (1.0 + torch.exp(-(logit + math.log(pi / (1.0 - pi))))))
+        hand = torch.stack(hand)
+    assert torch.allclose(sp.members_raw.double(), hand, atol=1e-6)
+    assert torch.allclose(sp.raw.double(), hand.mean(0), atol=1e-6)
+    assert torch.allclose(sp.spread.double(), hand.std(0, unbiased=False), atol=1e-6)
+    assert bool(((sp.raw >= 0) & (sp.raw <= 1)).all()) and bool(((sp.members >= 0) & (sp.members <= 1)).all())
+    # No calibrator: the raw numbers are what is reported.
+    assert model.calibrator is None and torch.equal(sp.calibrated, sp.raw) and torch.equal(sp.members, sp.members_raw)
+
+
+def test_with_one_base_rate_the_probability_is_the_base_rate_times_the_ensembles_ratio():
+    model = _tiny_scene6_model(base_rates=(0.2, 0.2))
+    h, emb = _tiny_inputs(model, n_obs=1)
+    with torch.no_grad():
+        p = model.success_probability(h, emb[0]).raw
+        r = model.ensemble.embedded_evaluator(emb[0])(h).exp()
+    assert torch.allclose(p, 0.2 * r, atol=1e-6)
+
+
+def test_success_probability_is_increasing_in_each_members_logit():
+    model = _tiny_scene6_model()
+    h, emb = _tiny_inputs(model, n_obs=1)
+    with torch.no_grad():
+        before = model.success_probability(h, emb[0])
+        for k in range(3):
+            last = [m for m in model.ensemble.members[k].head if isinstance(m, torch.nn.Linear)][-1]
+            last.bias += 0.5  # every logit of member k up by 0.5
+            after = model.success_probability(h, emb[0])
+            assert bool((after.members_raw[k] > before.members_raw[k]).all())
+            assert bool((after.raw > before.raw).all())
+            before = after
+    assert bool((model.member_logits(h, emb[0]).shape == torch.Size([3, 5])))
+
+
+def test_the_calibrator_round_trips_through_a_checkpoint_and_changes_the_checksum(tmp_path):
+    from bayesgrasp.inference.calibration import IsotonicCalibrator
+    from bayesgrasp.models import checkpoint
+    from bayesgrasp.planning.scene6 import Scene6Model
+
+    model = _tiny_scene6_model()
+    h, emb = _tiny_inputs(model, n_obs=1, n_h=40)
+    _, plain_js = checkpoint.save(model, tmp_path / "plain")
+    plain = json.loads(plain_js.read_text())
+    # Without a calibrator the config is the one checkpoints had before calibrators existed.
+    assert set(plain["config"]) == {"ensemble", "kappa", "grasp_centre_depth", "n_prior", "n_starts", "steps",
+                                    "step_sizes", "normalize"}
+    with torch.no_grad():
+        raw = model.success_probability(h, emb[0]).raw
+    y = (torch.arange(40) % 3 == 0).numpy()
+    cal = IsotonicCalibrator().fit(raw.double().numpy(), y)
+    model.calibrator = cal
+    _, js = checkpoint.save(model, tmp_path / "cal")
+    meta = json.loads(js.read_text())
+    assert meta["config"]["calibrator"] == cal.to_dict() and meta["checksum"] != plain["checksum"]
+    assert meta["sha256"] == plain["sha256"]  # the same weights
+    loaded = checkpoint.load(tmp_path / "cal").eval()
+    assert isinstance(loaded, Scene6Model) and loaded.calibrator.to_dict() == cal.to_dict()
+    with torch.no_grad():
+        sp = loaded.success_probability(h, emb[0])
+    assert torch.allclose(sp.raw, raw, atol=1e-7)
+    assert torch.allclose(sp.calibrated.double(), torch.as_tensor(cal(raw.double().numpy())), atol=1e-6)
+    assert torch.allclose(sp.members.double(), torch.as_tensor(cal(sp.members_raw.double().numpy())), atol=1e-6)
+    assert bool(((sp.calibrated >= 0) & (sp.calibrated <= 1)).all())
+    assert checkpoint.load(tmp_path / "plain").calibrator is None
+    # An edited calibrator is refused by the checksum.
+    meta["config"]["calibrator"]["y"] = [0.5 for _ in meta["config"]["calibrator"]["y"]]
+    js.write_text(json.dumps(meta))
+    from bayesgrasp.models.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="config.calibrator"):
+        checkpoint.load(tmp_path / "cal")

@@ -119,8 +119,9 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r0": "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
     "three_finger_default": "2555e2d7016ef84a17c7830a77faae29728d24aed0f52cd28d48af010096fc71",
-    # The seed's Ch. 8 planner (``bayesgrasp study ch8 --ship``): a TSDF ratio ensemble of 4.
-    "scene6_default": "09e1b94edc350dddb4177a42168b3303eaefb90f499183b01f16074c613fb9da",
+    # The seed's Ch. 8 planner (``bayesgrasp study ch8 --ship``): a TSDF ratio ensemble of 4, with issue 15's
+    # isotonic calibrator (``benchmarks/bench_scene6_calibration.py --save-model``; the same weights).
+    "scene6_default": "07e55df59024d9331f04fb4da2521b1d775730d3cd0f6d02b33622268e8bc67e",
     # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator):
     # the 6-DoF default.
     "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],

@@ -29,6 +29,24 @@ objectives maximise the ratio over the prior's support.
 :func:`plan_scene6` (also reached through :func:`bayesgrasp.planning.plan`) fuses
 the observation's views into the 40^3 TSDF (:meth:`Observation.tsdf`), boxes
 the object and returns ranked grasps in the world frame.
+
+Success probability (issue 15).  Each member k is a balanced classifier of S given
+(h, V) with logit l_k and stored training base rate pi_k (:class:`~bayesgrasp.nre.scene6.TSDFRatio`),
+so its raw p_k(S=1 | h, V) = sigmoid(l_k + logit pi_k) (= pi_k r_k, its ratio times the base
+rate).  The ensemble's raw probability is the members' mean, p = mean_k p_k: an equal-weight
+mixture of the members' predictive distributions (model averaging, which stays in [0, 1]
+and is no more confident than its members), and, the members sharing one base rate pi (as
+the shipped ones do), exactly pi r with r the ``mean_ratio`` ensemble's ratio that the
+planner maximises, so p is an increasing function of the MLE objective and ranks grasps
+as the planner does (a mean of logits would not match the ensemble's ratio).  The raw
+number is over-confident where the planner optimised (the members agree on high ratios
+the simulator does not confirm), so :class:`Scene6Model` may carry a fitted monotone
+``calibrator`` (:mod:`bayesgrasp.inference.calibration`, stored in its config and covered
+by the checkpoint's checksum; ``benchmarks/bench_scene6_calibration.py`` fits it on
+held-out lift-tested Ch. 8 attempts).  :meth:`Scene6Model.success_probability` gives
+raw, calibrated and per-member numbers; :func:`plan_scene6` fills each grasp's
+``success_probability`` (calibrated when the model has a calibrator, else raw) and
+``success_probability_spread`` (the members' standard deviation on that scale).
 """
 
 from __future__ import annotations
@@ -46,6 +64,7 @@ from bayesgrasp.distributions import ProductDistribution, UniformBox, seed_ch8_o
 from bayesgrasp.geometry.manifolds import R3S3, Euclidean, Product, Sphere
 from bayesgrasp.geometry.hand import PANDA_MAX_OPENING
 from bayesgrasp.geometry.transforms import matrix_to_quat_xyzw_np, quat_xyzw_to_matrix_np
+from bayesgrasp.inference.calibration import Calibrator, as_calibrator
 from bayesgrasp.inference.map import find_map
 from bayesgrasp.inference.posterior import Posterior
 from bayesgrasp.models.checkpoint import module_from_config, module_to_config, register_checkpointable
@@ -65,6 +84,7 @@ __all__ = [
     "observe_tsdf",
     "Scene6Optimum",
     "optimise_scene6",
+    "Scene6Success",
     "Scene6Model",
     "Scene6Grasp",
     "Scene6Plan",
@@ -213,11 +233,16 @@ class Scene6Model(torch.nn.Module):
         grasp_centre_depth: see :data:`GRASP_CENTRE_DEPTH`.
         n_prior, n_starts, steps, step_sizes, normalize: :func:`optimise_scene6`'s settings
             (``n_starts`` = the plan and its replans).
+        calibrator: optional fitted :class:`~bayesgrasp.inference.calibration.Calibrator` (or its
+            ``to_dict()``) mapping the raw p(S=1 | h, V) to a calibrated one (module docstring).
+            It is part of the config (so of the checkpoint's checksum) only when given: a model
+            without one has the config, and the checksum, it had before calibrators existed.
     """
 
     def __init__(self, ensemble: RatioEnsemble, kappa: float = 8.0, grasp_centre_depth: float = GRASP_CENTRE_DEPTH,
                  *, n_prior: int = 1000, n_starts: int = 4, steps: int = 300,
-                 step_sizes: Sequence[float] = (0.008, 0.005), normalize: bool = False) -> None:
+                 step_sizes: Sequence[float] = (0.008, 0.005), normalize: bool = False,
+                 calibrator: Calibrator | dict[str, Any] | None = None) -> None:
         super().__init__()
         if not isinstance(ensemble, RatioEnsemble) or not all(isinstance(m, TSDFRatio) for m in ensemble.members):
             raise TypeError("ensemble must be a RatioEnsemble of TSDFRatio members")
@@ -228,6 +253,7 @@ class Scene6Model(torch.nn.Module):
         self.n_prior, self.n_starts, self.steps = int(n_prior), int(n_starts), int(steps)
         self.step_sizes = (float(step_sizes[0]), float(step_sizes[1]))
         self.normalize = bool(normalize)
+        self.calibrator: Calibrator | None = as_calibrator(calibrator)
         m0 = ensemble.members[0]
         if (m0.resolution, m0.workspace_size) != (40, 0.3):
             raise ValueError("the members must take the 40^3 TSDF of the 0.3 m workspace (Observation.tsdf())")
@@ -235,7 +261,8 @@ class Scene6Model(torch.nn.Module):
     def get_config(self) -> dict[str, Any]:
         return {"ensemble": module_to_config(self.ensemble), "kappa": self.kappa,
                 "grasp_centre_depth": self.grasp_centre_depth, "n_prior": self.n_prior, "n_starts": self.n_starts,
-                "steps": self.steps, "step_sizes": list(self.step_sizes), "normalize": self.normalize}
+                "steps": self.steps, "step_sizes": list(self.step_sizes), "normalize": self.normalize,
+                **({} if self.calibrator is None else {"calibrator": self.calibrator.to_dict()})}
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> Scene6Model:
@@ -248,6 +275,66 @@ class Scene6Model(torch.nn.Module):
             emb = self.ensemble.embed_x(x)
         return self.ensemble.embedded_evaluator(emb)
 
+    def member_logits(self, h: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
+        """The members' balanced-classifier logits l_k: h ``(*a, 7)``, embeddings ``(*b, K (E + 4))`` (as
+        ``ensemble.embed_x`` returns them) -> ``(K, broadcast(*a, *b))``."""
+        sizes = [m.x_embedded_features for m in self.ensemble.members]
+        if x_embedded.dim() < 1 or x_embedded.shape[-1] != sum(sizes):
+            raise ValueError(f"x_embedded must have shape (*, {sum(sizes)}) (ensemble.embed_x), "
+                             f"got {tuple(x_embedded.shape)}")
+        parts = x_embedded.split(sizes, dim=-1)
+        return torch.stack([m.logit_embedded(h, e) for m, e in zip(self.ensemble.members, parts)])
+
+    def success_probability(self, h: torch.Tensor, x_embedded: torch.Tensor) -> Scene6Success:
+        """p(S=1 | h, V), raw and calibrated, for h ``(*a, 7)`` and embeddings ``(*b, K (E + 4))``.
+
+        Member k's raw probability is sigmoid(l_k + logit pi_k) (l_k its logit, pi_k its
+        training base rate); the raw ensemble probability is their mean; the calibrated
+        ones are :attr:`calibrator` applied to those (the raw numbers when there is none).
+        Differentiable in h and the embeddings when no calibrator is applied.
+
+        Args:
+            h: ``(*a, 7)`` grasp centres (workspace frame, m) and quat_xyzw.
+            x_embedded: ``(*b, K (E + 4))`` ``self.ensemble.embed_x(x)`` of observation vectors
+                ``x (*b, R^3 + 4)`` (:func:`observe_tsdf`).
+
+        Returns:
+            :class:`Scene6Success` with tensors of shape ``broadcast(*a, *b)`` (``members``:
+            ``(K, broadcast(*a, *b))``).
+        """
+        lg = self.member_logits(h, x_embedded)
+        pi = torch.stack([m.base_rate for m in self.ensemble.members]).to(lg.dtype)
+        shift = (torch.log(pi) - torch.log1p(-pi)).reshape(-1, *([1] * (lg.dim() - 1)))
+        members_raw = torch.sigmoid(lg + shift)
+        raw = members_raw.mean(dim=0)
+        if self.calibrator is None:
+            members, calibrated = members_raw, raw
+        else:
+            members = self.calibrator(members_raw.detach())
+            calibrated = self.calibrator(raw.detach())
+        spread = members.std(dim=0, unbiased=False)
+        return Scene6Success(raw, calibrated, members_raw, members, spread)
+
+
+@dataclass
+class Scene6Success:
+    """:meth:`Scene6Model.success_probability` of a batch (shapes ``(*,)``; per member ``(K, *)``).
+
+    Attributes:
+        raw: the ensemble's raw p(S=1 | h, V) (the members' mean).
+        calibrated: ``raw`` through the model's calibrator (``raw`` itself without one).
+        members_raw: each member's raw p_k = sigmoid(l_k + logit pi_k).
+        members: each member's probability through the calibrator (``members_raw`` without one).
+        spread: the members' standard deviation (population, over K) of ``members``, i.e. on the
+            scale of ``calibrated``.
+    """
+
+    raw: torch.Tensor
+    calibrated: torch.Tensor
+    members_raw: torch.Tensor
+    members: torch.Tensor
+    spread: torch.Tensor
+
 
 @dataclass
 class Scene6Grasp:
@@ -259,6 +346,10 @@ class Scene6Grasp:
         position: ``(3,)`` the grasp centre in the world; quat_xyzw: ``(4,)``.
         width: the open hand's opening (m).
         log_posterior, log_ratio, log_prior: the objective's parts (unnormalised).
+        success_probability: p(S=1 | h, V), calibrated when the model carries a calibrator
+            (else the raw members' mean; :meth:`Scene6Model.success_probability`).
+        success_probability_spread: the members' standard deviation on the same scale.
+        success_probability_raw: the uncalibrated members' mean.
     """
 
     h: torch.Tensor
@@ -269,6 +360,9 @@ class Scene6Grasp:
     log_posterior: float
     log_ratio: float
     log_prior: float
+    success_probability: float = math.nan
+    success_probability_spread: float = math.nan
+    success_probability_raw: float = math.nan
 
 
 @dataclass
@@ -296,7 +390,8 @@ def plan_scene6(observation: Observation, model: Scene6Model, *, generator: Seed
         use_prior: MAP (default) or MLE.
 
     Returns:
-        :class:`Scene6Plan`; ``grasps[0]`` is the plan, the others the replans in order.
+        :class:`Scene6Plan`; ``grasps[0]`` is the plan, the others the replans in order, each with
+        its ``success_probability`` (calibrated when the model has a calibrator) and spread.
 
     Raises:
         EmptyObservationError: no object in the TSDF.
@@ -307,7 +402,9 @@ def plan_scene6(observation: Observation, model: Scene6Model, *, generator: Seed
     _, box, x = observe_tsdf(observation)
     low, high = prior_box(box)
     prior = scene_prior(low, high, model.kappa)
-    f = model.log_ratio_fn(x)
+    with torch.no_grad():
+        emb = model.ensemble.embed_x(x)
+    f = model.ensemble.embedded_evaluator(emb)
     t1 = time.perf_counter()
     opt = optimise_scene6(f, prior, [bool(use_prior)], n_prior=model.n_prior if n_prior is None else n_prior,
                           n_starts=model.n_starts if n_starts is None else n_starts,
@@ -319,10 +416,12 @@ def plan_scene6(observation: Observation, model: Scene6Model, *, generator: Seed
     with torch.no_grad():
         lr = f(opt.h)
         lp = prior.log_prob(opt.h)
+        sp = model.success_probability(opt.h, emb)
     for i, h in enumerate(opt.h):
         T = T_ww @ grasp_frame(h, model.grasp_centre_depth)
         pos = (T_ww @ np.append(h[:3].double().numpy(), 1.0))[:3]
         grasps.append(Scene6Grasp(h.clone(), T, pos, matrix_to_quat_xyzw_np(T[:3, :3]), float(PANDA_MAX_OPENING),
-                                  float(lr[i] + lp[i]) if use_prior else float(lr[i]), float(lr[i]), float(lp[i])))
+                                  float(lr[i] + lp[i]) if use_prior else float(lr[i]), float(lr[i]), float(lp[i]),
+                                  float(sp.calibrated[i]), float(sp.spread[i]), float(sp.raw[i])))
     return Scene6Plan(grasps, box, low, high, {"observe": t1 - t0, "optimise": t2 - t1,
                                                "total": time.perf_counter() - t0})
