@@ -6,9 +6,38 @@ message that names the argument and says what was expected and what came.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextvars
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import torch
+
+#: Set inside :func:`trusted_values`: the value checks below return at once.
+_VALUES_TRUSTED: contextvars.ContextVar[bool] = contextvars.ContextVar("bayesgrasp_values_trusted", default=False)
+
+
+@contextmanager
+def trusted_values() -> Iterator[None]:
+    """Inside the block, skip the checks of *values* (finite entries, points on their manifold, non-zero
+    quaternions); type and shape checks stay.
+
+    Why: the MAP planner evaluates the posterior a few hundred times per plan on points it made itself
+    (prior draws, retracted optimiser iterates). Each value check reads a tensor back to Python
+    (``bool(torch.isfinite(x).all())``, ~20-100 us), together ~9 % of a 6-DoF plan's CPU
+    (docs/BENCHMARKS.md 12.9). The public entry points check their inputs before entering the block,
+    and the planner checks its optimised points after it (the optimiser returns each start's best
+    point seen). Per thread / task (a ``contextvars.ContextVar``); nests.
+    """
+    token = _VALUES_TRUSTED.set(True)
+    try:
+        yield
+    finally:
+        _VALUES_TRUSTED.reset(token)
+
+
+def values_trusted() -> bool:
+    """True inside :func:`trusted_values`."""
+    return _VALUES_TRUSTED.get()
 
 
 def check_tensor(value: object, name: str) -> torch.Tensor:
@@ -21,7 +50,9 @@ def check_tensor(value: object, name: str) -> torch.Tensor:
 
 
 def check_finite(value: torch.Tensor, name: str) -> torch.Tensor:
-    """Raise ValueError if ``value`` holds NaN or infinite entries."""
+    """Raise ValueError if ``value`` holds NaN or infinite entries (not checked inside :func:`trusted_values`)."""
+    if _VALUES_TRUSTED.get():
+        return value
     if not bool(torch.isfinite(value).all()):
         bad = int((~torch.isfinite(value)).sum())
         raise ValueError(f"{name} holds {bad} non-finite value(s) (NaN or inf)")

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import torch
 
-from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor, values_trusted
 from bayesgrasp.rng import SeedLike, torch_generator
 
 __all__ = [
@@ -91,6 +91,8 @@ class Manifold(ABC):
         """Raise ValueError/TypeError unless ``x`` ``(*, D)`` is a finite point on the manifold."""
         check_tensor(x, name)
         check_last_dim(x, self.ambient_dim, name)
+        if values_trusted():  # the planner's own iterates (bayesgrasp._checks.trusted_values)
+            return x
         check_finite(x, name)
         self._check_on_manifold(x, name)
         return x

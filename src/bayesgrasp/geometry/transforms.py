@@ -29,7 +29,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from bayesgrasp._checks import check_finite, check_last_dim, check_tensor
+from bayesgrasp._checks import check_finite, check_last_dim, check_tensor, values_trusted
 
 __all__ = [
     "TRANSFORM_ATOL",
@@ -197,6 +197,8 @@ def quat_xyzw_to_matrix_np(quat_xyzw: np.ndarray) -> np.ndarray:
 def _check_quat(q: torch.Tensor, name: str) -> torch.Tensor:
     check_tensor(q, name)
     check_last_dim(q, 4, name)
+    if values_trusted():  # the planner's own iterates (bayesgrasp._checks.trusted_values)
+        return q
     check_finite(q, name)
     n = torch.linalg.vector_norm(q.detach(), dim=-1)
     if n.numel() and float(n.min()) < 1e-6:

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from bayesgrasp._checks import check_finite, trusted_values
 from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
 from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
 from bayesgrasp.geometry.rotations import (
@@ -380,31 +381,35 @@ def plan_posterior(
         post = Posterior(_SupportOnly(posterior.prior, prior_weight), post.log_ratio, posterior.manifold,
                          chunk_size=post.chunk_size)
 
-    t = time.perf_counter()
-    try:
-        theta0 = post.sample_prior(n_prior, generator=g)
-    except PriorExhaustedError as err:
-        raise prior_exhausted(err) from err
-    with torch.no_grad():
-        log_r1 = posterior.log_ratio(theta0, 1.0)
-        # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
-        prior_values = log_r1 if prior_weight == 0.0 else log_r1 + prior_weight * posterior.log_prior(theta0)
-    init = theta0[torch.topk(prior_values, k).indices]
-    timing["init"] = time.perf_counter() - t
+    # Every posterior evaluation below is on points this function made (prior draws, retracted iterates):
+    # their value checks are skipped (~9 % of a 6-DoF plan) and the result is checked once after.
+    with trusted_values():
+        t = time.perf_counter()
+        try:
+            theta0 = post.sample_prior(n_prior, generator=g)
+        except PriorExhaustedError as err:
+            raise prior_exhausted(err) from err
+        with torch.no_grad():
+            log_r1 = posterior.log_ratio(theta0, 1.0)
+            # The objective at each draw, from the one ratio pass (the draws are in the prior's support).
+            prior_values = log_r1 if prior_weight == 0.0 else log_r1 + prior_weight * posterior.log_prior(theta0)
+        init = theta0[torch.topk(prior_values, k).indices]
+        timing["init"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    # The initial draws are prior samples: reuse them (and their ratios) for p(S = 1 | obs)
-    # unless a separate sample size is asked for.
-    success = posterior.estimate_success_rate(samples=theta0, log_r1=log_r1) if n_success_samples is None \
-        else posterior.estimate_success_rate(n_success_samples, generator=g)
-    timing["success_rate"] = time.perf_counter() - t
+        t = time.perf_counter()
+        # The initial draws are prior samples: reuse them (and their ratios) for p(S = 1 | obs)
+        # unless a separate sample size is asked for.
+        success = posterior.estimate_success_rate(samples=theta0, log_r1=log_r1) if n_success_samples is None \
+            else posterior.estimate_success_rate(n_success_samples, generator=g)
+        timing["success_rate"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes, normalize=normalize) if method != "cg" \
-        else find_map(post, init, method="cg", steps=steps)
-    timing["optimise"] = time.perf_counter() - t
+        t = time.perf_counter()
+        result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes, normalize=normalize) if method != "cg" \
+            else find_map(post, init, method="cg", steps=steps)
+        timing["optimise"] = time.perf_counter() - t
 
-    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
+        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
+    check_finite(result.points, "the optimised grasps (a non-finite posterior value or gradient?)")
 
     samples = hmc_result = imh_result = None
     if n_posterior_samples > 0:
