@@ -184,3 +184,15 @@ def test_quat_to_matrix_is_bit_identical_to_the_entry_formula(dtype: torch.dtype
     (g1,) = torch.autograd.grad((quat_xyzw_to_matrix(q) * w).sum(), q)
     (g2,) = torch.autograd.grad((_matrix_entry_by_entry(q) * w).sum(), q)
     torch.testing.assert_close(g1, g2, rtol=1e-12, atol=1e-12)
+
+
+def test_matrix_backward_equals_autograd_on_and_off_the_sphere() -> None:
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(50, 4, generator=g, dtype=torch.float64) * 1.7  # not unit: the normalisation's part counts
+    upstream = torch.randn(50, 3, 3, generator=g, dtype=torch.float64)
+    leaf = q.clone().requires_grad_(True)
+    (ref,) = torch.autograd.grad((transforms.quat_xyzw_to_matrix(leaf) * upstream).sum(), leaf)
+    got = transforms.quat_xyzw_to_matrix_backward(q, upstream)
+    torch.testing.assert_close(got, ref, rtol=1e-12, atol=1e-12)
+    assert (got * q).sum(-1).abs().max() < 1e-12  # no radial component: R(q) does not change with |q|
+    assert (transforms.quat_xyzw_to_matrix_backward(q, upstream.transpose(-1, -2)) - ref).abs().max() > 1e-3

@@ -352,3 +352,44 @@ def test_inference_cell_max_is_bit_identical_to_the_training_scatter() -> None:
         assert fast.shape == (batch, 8, cells) and torch.equal(fast, slow.detach())
         hit = torch.zeros(batch, cells, dtype=torch.bool).scatter_(1, index, True)
         assert bool((fast.transpose(1, 2)[~hit] == 0).all())
+
+
+def test_inference_evaluator_equals_log_occupancy_and_its_autograd_gradient() -> None:
+    """Values bit for bit, gradient in x to float64 round-off, and a wrong upstream would show."""
+    net = ConvOccupancyNetwork(**SMALL, init_seed=4).double()
+    data = make_synthetic_occupancy_data(1, rng=4, n_points=128, n_queries=40, dtype=torch.float64)
+    with torch.no_grad():
+        planes = net.encode(data.points)
+    evaluate = net.log_occupancy_evaluator(planes)
+    x = torch.cat([data.queries, data.queries[:, :3] + 0.4], dim=1)  # three outside the bounds: border reads
+    ref = net.log_occupancy(planes, x)
+    assert torch.equal(evaluate(x), ref)
+    a = x.clone().requires_grad_(True)
+    weights = torch.linspace(-1.0, 2.0, x.shape[1], dtype=torch.float64)[None]
+    (ga,) = torch.autograd.grad((net.log_occupancy(planes, a) * weights).sum(), a)
+    b = x.clone().requires_grad_(True)
+    out = evaluate(b)
+    assert torch.equal(out.detach(), ref)
+    (gb,) = torch.autograd.grad((out * weights).sum(), b)
+    assert ga.abs().max() > 1e-2
+    torch.testing.assert_close(gb, ga, rtol=1e-10, atol=1e-12)
+    c = x.clone().requires_grad_(True)
+    (gc,) = torch.autograd.grad((evaluate(c) * weights.flip(-1)).sum(), c)
+    assert (gc - ga).abs().max() > 1e-3
+
+
+def test_inference_evaluator_float32_and_fallback_with_position() -> None:
+    net = ConvOccupancyNetwork(**SMALL, init_seed=5)
+    data = make_synthetic_occupancy_data(1, rng=5, n_points=128, n_queries=16)
+    with torch.no_grad():
+        planes = net.encode(data.points)
+    assert torch.equal(net.log_occupancy_evaluator(planes)(data.queries), net.log_occupancy(planes, data.queries).detach())
+    with_pos = ConvOccupancyNetwork(**SMALL, use_position=True, init_seed=5)
+    with torch.no_grad():
+        planes = with_pos.encode(data.points)
+    x = data.queries.clone().requires_grad_(True)
+    out = with_pos.log_occupancy_evaluator(planes)(x)
+    torch.testing.assert_close(out, with_pos.log_occupancy(planes, data.queries))
+    assert torch.autograd.grad(out.sum(), x)[0].abs().max() > 0
+    with pytest.raises(TypeError, match="FeaturePlanes"):
+        net.log_occupancy_evaluator("planes")

@@ -193,16 +193,21 @@ def network_log_occupancy(network: Any, planes: Any) -> LogOccupancy:
             batch size 1 (encode the observation once, query many points).
 
     Returns:
-        A callable points (N, 3) -> (N,), differentiable in the points.
+        A callable points (N, 3) -> (N,), differentiable in the points only (network and
+        planes are constants; a network's ``log_occupancy_evaluator(planes)``, when it has one,
+        gives the same values with a cheaper hand-written gradient).
     """
     if not callable(getattr(network, "log_occupancy", None)):
         raise TypeError(f"network needs a log_occupancy(planes, x) method, got {type(network).__name__}")
     if getattr(planes, "batch_size", None) != 1:
         raise ValueError(f"planes must hold exactly one observation, got batch size {getattr(planes, 'batch_size', None)}")
     dtype = planes.xy.dtype
+    # A network with an inference evaluator (values equal, gradient to x by a hand-written backward).
+    make = getattr(network, "log_occupancy_evaluator", None)
+    evaluate = make(planes) if callable(make) else (lambda x: network.log_occupancy(planes, x))
 
     def log_occupancy(x: torch.Tensor) -> torch.Tensor:
-        return network.log_occupancy(planes, x.to(dtype).unsqueeze(0))[0].to(x.dtype)
+        return evaluate(x.to(dtype).unsqueeze(0))[0].to(x.dtype)
 
     return log_occupancy
 

@@ -27,10 +27,16 @@ import math
 import torch
 
 from bayesgrasp._checks import broadcast_shapes, check_finite, check_last_dim, check_tensor
-from bayesgrasp.geometry.transforms import _check_quat, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from bayesgrasp.geometry.transforms import (
+    _check_quat,
+    matrix_to_quat_xyzw,
+    quat_xyzw_to_matrix,
+    quat_xyzw_to_matrix_backward,
+)
 
 __all__ = [
     "quat_xyzw_to_matrix",
+    "quat_xyzw_to_matrix_backward",
     "matrix_to_quat_xyzw",
     "quat_xyzw_multiply",
     "quat_xyzw_conjugate",

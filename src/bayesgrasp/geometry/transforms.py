@@ -39,6 +39,7 @@ __all__ = [
     "matrix_to_quat_xyzw",
     "matrix_to_quat_xyzw_np",
     "quat_xyzw_to_matrix",
+    "quat_xyzw_to_matrix_backward",
     "quat_xyzw_to_matrix_np",
     "translation",
 ]
@@ -243,6 +244,29 @@ def quat_xyzw_to_matrix(quat_xyzw: torch.Tensor) -> torch.Tensor:
     eye = torch.eye(3, dtype=q.dtype, device=q.device).reshape(9)
     # mm, then the identity: added after the sum (addmm may start its sum at the identity).
     return (qq @ _quat_products_to_matrix(q.dtype, q.device) + eye).reshape(*lead, 3, 3)
+
+
+def quat_xyzw_to_matrix_backward(quat_xyzw: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """The gradient of ``(grad * quat_xyzw_to_matrix(q)).sum()`` with respect to q, written out.
+
+    For inference paths with a hand-written backward (:mod:`bayesgrasp.nre.stacked_inference`):
+    ``R = vec(n n^T) A + I`` with ``n = q / |q|``, so ``d n = (G + G^T) n`` with
+    ``vec G = A grad`` and ``d q = (d n - n (n . d n)) / |q|`` (radial part removed, as the
+    normalisation implies).  No checks.
+
+    Args:
+        quat_xyzw: (*, 4), not necessarily unit.
+        grad: (*, 3, 3).
+
+    Returns:
+        (*, 4).
+    """
+    norm = torch.linalg.vector_norm(quat_xyzw, dim=-1, keepdim=True)
+    n = quat_xyzw / norm
+    table = _quat_products_to_matrix(n.dtype, n.device)  # (16, 9)
+    g_qq = (grad.reshape(-1, 9) @ table.T).reshape(*n.shape[:-1], 4, 4)
+    g_n = ((g_qq + g_qq.transpose(-1, -2)) @ n.unsqueeze(-1)).squeeze(-1)
+    return (g_n - n * (n * g_n).sum(-1, keepdim=True)) / norm
 
 
 def matrix_to_quat_xyzw(matrix: torch.Tensor, *, atol: float = 1e-3) -> torch.Tensor:

@@ -165,7 +165,9 @@ class RatioEnsemble(nn.Module):
         x_embedded: (sum_k E_k,) or (1, sum_k E_k).  The parameters are read
         detached (no gradient reaches them; gradients with respect to theta
         flow), the observation's stacked planes are prepared once, and the
-        batched form follows parameter changes.  Members that cannot be
+        batched form follows parameter changes.  A batched form with
+        ``member_log_r_inference`` (6-DoF grasp members: the same values, a
+        hand-written gradient in theta) is called through it.  Members that cannot be
         stacked are evaluated by :meth:`forward_embedded`.
         """
         sizes = self._need_embedding_api()
@@ -183,12 +185,17 @@ class RatioEnsemble(nn.Module):
             if prepared.get("stacked") is not stacked:  # first call, or the parameters changed
                 prepared["stacked"] = stacked
                 prepared["planes"] = stacked.stacked_planes(x_one).map(lambda p: p.contiguous())
+                fast = callable(getattr(stacked, "member_log_r_inference", None))
+                prepared["stack"] = prepared["planes"].stack() if fast else None
             theta = stacked.check_theta(theta)
             shape = theta.shape[:-1]
             if theta.numel() == 0:  # no grasps: nothing to crop (the box reshape needs >= 1 row)
                 return combine_log_ratios(theta.new_zeros(stacked.k, *shape).to(stacked.dtype), self.combine)
             flat = theta.reshape(1, -1, theta.shape[-1])
-            out = stacked.member_log_r_planes(flat, prepared["planes"])  # (K, 1, M)
+            if prepared["stack"] is not None:  # e.g. a hand-written gradient in theta
+                out = stacked.member_log_r_inference(flat, prepared["planes"], prepared["stack"])  # (K, 1, M)
+            else:
+                out = stacked.member_log_r_planes(flat, prepared["planes"])
             return combine_log_ratios(out.reshape(out.shape[0], *shape), self.combine)
 
         return log_r

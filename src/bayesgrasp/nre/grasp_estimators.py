@@ -53,6 +53,7 @@ from bayesgrasp.distributions.occupancy_prior import PANDA_FINGERTIP_OFFSET, gra
 from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix
 from bayesgrasp.models.checkpoint import register_checkpointable
 from bayesgrasp.nre.ensembles import RatioEnsemble
+from bayesgrasp.nre.stacked_inference import member_log_r_6dof
 from bayesgrasp.perception.features import box_offsets, local_features_s1, local_features_s3
 from bayesgrasp.perception.feature_planes import WORKSPACE_HIGH, WORKSPACE_LOW, FeaturePlanes
 
@@ -344,6 +345,7 @@ class StackedGraspEstimators:
             raise ValueError("members must be GraspRatioEstimators with one configuration (up to seed), dtype and device")
         first = members[0]
         self.first = first
+        self.detached = bool(detach)
         self.k = len(members)
         self.dof = first.dof
         self.theta_dim = first.theta_dim
@@ -431,6 +433,21 @@ class StackedGraspEstimators:
     def member_log_r_planes(self, theta: torch.Tensor, planes: FeaturePlanes) -> torch.Tensor:
         """Per-member log r of grasps theta (B, M, T) against stacked planes (B, ...) -> (K, B, M); no checks."""
         return self.mlp(self.features(planes, theta.to(self.dtype)))
+
+    def member_log_r_inference(self, theta: torch.Tensor, planes: FeaturePlanes, planes_stacked: torch.Tensor) -> torch.Tensor:
+        """:meth:`member_log_r_planes` for inference against fixed planes: (B, M, T) -> (K, B, M), no checks.
+
+        6-DoF members built with ``detach=True`` run as one autograd node with a hand-written
+        gradient in theta (:func:`~bayesgrasp.nre.stacked_inference.member_log_r_6dof`; the values
+        are equal bit for bit); otherwise :meth:`member_log_r_planes`.
+
+        Args:
+            planes: :meth:`stacked_planes` of the observation.
+            planes_stacked: ``planes.stack()``, prepared once per observation.
+        """
+        if self.dof == 6 and self.detached:
+            return member_log_r_6dof(self, planes_stacked, theta.to(self.dtype))
+        return self.member_log_r_planes(theta, planes)
 
     def member_log_r_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
         """theta (*a, T), concatenated embeddings (*b, K E) -> per-member log r (K, broadcast(*a, *b))."""

@@ -26,7 +26,10 @@ import torch.nn.functional as F
 
 from bayesgrasp._checks import check_finite, check_last_dim, check_shape, check_tensor
 
-__all__ = ["PLANE_AXES", "PLANE_NAMES", "TABLE_Z", "WORKSPACE_HIGH", "WORKSPACE_LOW", "FeaturePlanes"]
+__all__ = [
+    "PLANE_AXES", "PLANE_NAMES", "TABLE_Z", "WORKSPACE_HIGH", "WORKSPACE_LOW", "FeaturePlanes",
+    "sample_stacked", "sample_stacked_backward",
+]
 
 WORKSPACE_LOW: tuple[float, float, float] = (0.0, 0.0, 0.0)
 """Lower corner of the clutter benchmark's workspace (its origin), metres."""
@@ -152,6 +155,14 @@ class FeaturePlanes:
         out = out.squeeze(-1).transpose(1, 2)  # (B, P, C)
         return out.reshape(batch, *inner, self.channels)
 
+    def stack(self) -> torch.Tensor:
+        """The three planes along the batch axis, (3 B, C, R, R) in the order xy, xz, yz (a copy).
+
+        What :func:`sample_stacked` reads: one ``grid_sample`` for all three planes
+        instead of one per plane (the inference paths prepare it once per observation).
+        """
+        return torch.cat([self.xy, self.xz, self.yz], dim=0).contiguous()
+
     def sample(self, x: torch.Tensor) -> torch.Tensor:
         """Point-wise features psi(P, x) = c_xy(x) + c_xz(x) + c_yz(x).
 
@@ -164,3 +175,59 @@ class FeaturePlanes:
         x = self.check_queries(x)
         return self.sample_normalized(self.normalize(x))
 
+
+
+def _stacked_uv(grid: torch.Tensor) -> torch.Tensor:
+    """Normalised points (B, P, 3) -> the three planes' sample coordinates (3 B, P, 1, 2), order xy, xz, yz."""
+    flat = grid.unsqueeze(2)  # (B, P, 1, 3)
+    return torch.cat([torch.stack((flat[..., w], flat[..., h]), dim=-1) for w, h in PLANE_AXES.values()], dim=0)
+
+
+def sample_stacked(stacked: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """psi from stacked planes (:meth:`FeaturePlanes.stack`, (3 B, C, R, R)) at normalised points.
+
+    Equal bit for bit to :meth:`FeaturePlanes.sample_normalized` (each batch entry of one
+    ``grid_sample`` is computed as on its own, and the three samples are summed in the same
+    order, xy + xz + yz), with one call instead of three.  Not differentiable by itself: the
+    inference paths with hand-written gradients (:func:`sample_stacked_backward`) call it.
+
+    Args:
+        stacked: (3 B, C, R, R).
+        grid: (B, *S, 3) normalised coordinates ([-1, 1] inside the workspace).
+
+    Returns:
+        (B, *S, C).
+    """
+    batch = grid.shape[0]
+    inner = grid.shape[1:-1]
+    uv = _stacked_uv(grid.reshape(batch, -1, 3))
+    out = F.grid_sample(stacked, uv, mode="bilinear", padding_mode="border", align_corners=False)  # (3 B, C, P, 1)
+    xy, xz, yz = out.split(batch, dim=0)
+    summed = (xy + xz) + yz
+    return summed.squeeze(-1).transpose(1, 2).reshape(batch, *inner, stacked.shape[1])
+
+
+def sample_stacked_backward(stacked: torch.Tensor, grid: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """The gradient of ``(sample_stacked(stacked, grid) * grad).sum()`` with respect to ``grid``.
+
+    The planes are constants here (no gradient to them).  Bilinear sampling with border
+    padding, as in :func:`sample_stacked`: one ``grid_sampler_2d_backward`` for the three
+    planes, and each coordinate's gradient summed over the two planes it appears in.
+
+    Args:
+        stacked: (3 B, C, R, R).
+        grid: (B, *S, 3) normalised coordinates.
+        grad: (B, *S, C) upstream gradient.
+
+    Returns:
+        (B, *S, 3).
+    """
+    batch = grid.shape[0]
+    uv = _stacked_uv(grid.reshape(batch, -1, 3))
+    g = grad.reshape(batch, -1, grad.shape[-1]).transpose(1, 2).unsqueeze(-1)  # (B, C, P, 1)
+    g3 = g.repeat(3, 1, 1, 1)
+    # interpolation 0: bilinear, padding 1: border (the codes of torch.nn.functional.grid_sample).
+    _, g_uv = torch.ops.aten.grid_sampler_2d_backward(g3, stacked, uv, 0, 1, False, [False, True])
+    g_xy, g_xz, g_yz = g_uv[:, :, 0, :].split(batch, dim=0)  # (B, P, 2) each: (w, h) coordinates
+    out = torch.stack((g_xy[..., 0] + g_xz[..., 0], g_xy[..., 1] + g_yz[..., 0], g_xz[..., 1] + g_yz[..., 1]), dim=-1)
+    return out.reshape(grid.shape)

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -61,6 +61,7 @@ from bayesgrasp.perception.feature_planes import (
     WORKSPACE_LOW,
     FeaturePlanes,
 )
+from bayesgrasp.perception.occupancy_inference import DecoderWeights, decoder_log_occupancy
 
 __all__ = [
     "WORKSPACE_LOW",
@@ -528,6 +529,40 @@ class ConvOccupancyNetwork(nn.Module):
         ``use_position`` (zero by default): keep x in the bounds by the prior.
         """
         return F.logsigmoid(self.logits(planes, x))
+
+    def log_occupancy_evaluator(self, planes: FeaturePlanes) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``log_occupancy(planes, x)`` for inference against fixed planes: x (B, M, 3) -> (B, M).
+
+        The values are those of :meth:`log_occupancy` bit for bit; the gradient flows to ``x``
+        only (the parameters and planes are read detached, once, here), through one autograd
+        node with a hand-written backward (:mod:`bayesgrasp.perception.occupancy_inference`),
+        several times cheaper per call than recording the decoder (MAP steps, HMC).  A decoder
+        with ``use_position`` falls back to :meth:`log_occupancy` on detached planes.  Build a
+        new evaluator after changing the weights.
+        """
+        if not isinstance(planes, FeaturePlanes):
+            raise TypeError(f"planes must be FeaturePlanes, got {type(planes).__name__}")
+        dec = self.decoder
+        if dec.fc_p is not None or any(block.shortcut is not None for block in dec.blocks):
+            fixed = planes.map(lambda p: p.detach())
+            return lambda x: self.log_occupancy(fixed, x)
+        weights = DecoderWeights(
+            fc_c=tuple((fc.weight.detach(), fc.bias.detach()) for fc in dec.fc_c),
+            blocks=tuple((b.fc_0.weight.detach(), b.fc_0.bias.detach(), b.fc_1.weight.detach(), b.fc_1.bias.detach())
+                         for b in dec.blocks),
+            out=(dec.fc_out.weight.detach(), dec.fc_out.bias.detach()),
+            hidden=dec.hidden,
+        )
+        fixed = planes.map(lambda p: p.detach())
+        stacked = fixed.stack()
+        low, high = fixed.low, fixed.high
+
+        def log_occupancy(x: torch.Tensor) -> torch.Tensor:
+            if fixed.channels != dec.feature_dim:
+                raise ValueError(f"planes have {fixed.channels} channels, the decoder expects {dec.feature_dim}")
+            return decoder_log_occupancy(fixed.check_queries(x), weights, stacked, low, high)
+
+        return log_occupancy
 
     def forward(self, points: torch.Tensor, x: torch.Tensor, tsdf: torch.Tensor | None = None) -> torch.Tensor:
         """points (B, N, 3), queries (B, M, 3) -> logits (B, M)."""
