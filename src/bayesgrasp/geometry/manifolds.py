@@ -399,9 +399,11 @@ class Product(Manifold):
 
     def _map(self, fn: str, *tensors: torch.Tensor) -> torch.Tensor:
         split = [[t[..., s] for s in self.slices] for t in tensors]
-        return self.join(
-            [getattr(f, fn)(*(sp[i] for sp in split)) for i, f in enumerate(self.factors)]
-        )
+        parts = [getattr(f, fn)(*(sp[i] for sp in split)) for i, f in enumerate(self.factors)]
+        lead = parts[0].shape[:-1]
+        if all(p.shape[:-1] == lead for p in parts[1:]):  # the factors' own outputs: no checks, no broadcast
+            return torch.cat(parts, dim=-1)
+        return self.join(parts)
 
     def _stack(self, fn: str, *tensors: torch.Tensor) -> torch.Tensor:
         split = [[t[..., s] for s in self.slices] for t in tensors]

@@ -343,21 +343,29 @@ class _Adam:
         self.t = torch.zeros(x.shape[0], dtype=x.dtype, device=x.device)
 
     def step(self, posterior, x, f, g, active):
+        # While every start is active (the usual case) the masks select the new values
+        # everywhere: skip them (the same numbers, a dozen fewer ops per step).
+        every = bool(active.all())
         a = active[:, None]
-        self.t = torch.where(active, self.t + 1, self.t)
+
+        def keep(new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+            return new if every else torch.where(a if new.dim() > 1 else active, new, old)
+
+        self.t = keep(self.t + 1, self.t)
         t = self.t.clamp_min(1)[:, None]
-        self.m = torch.where(a, self.b1 * self.m + (1 - self.b1) * g, self.m)
+        self.m = keep(self.b1 * self.m + (1 - self.b1) * g, self.m)
+        bias1, bias2 = 1 - self.b1**t, 1 - self.b2**t
         parts = []
         for i, (fac, s) in enumerate(self.fs):
             gi = g[..., s]
             sq = gi * gi if isinstance(fac, Euclidean) else fac.inner(x[..., s], gi, gi)[..., None]
-            self.v[i] = torch.where(a, self.b2 * self.v[i] + (1 - self.b2) * sq, self.v[i])
-            m_hat = self.m[..., s] / (1 - self.b1**t)
-            v_hat = self.v[i] / (1 - self.b2**t)
+            self.v[i] = keep(self.b2 * self.v[i] + (1 - self.b2) * sq, self.v[i])
+            m_hat = self.m[..., s] / bias1
+            v_hat = self.v[i] / bias2
             parts.append(self.lr[i] * m_hat / (v_hat.sqrt() + self.eps))
-        u = torch.where(a, torch.cat(parts, dim=-1), torch.zeros_like(x))
+        u = keep(torch.cat(parts, dim=-1), torch.zeros_like(x))
         x_new = self.M.expmap(x, u)
-        self.m = torch.where(a, self.M.transp(x, x_new, self.m), self.m)
+        self.m = keep(self.M.transp(x, x_new, self.m), self.m)
         f_new, g_new = _eval(posterior, x_new, x, f, g, active)
         return x_new, f_new, g_new, torch.zeros_like(active)
 
