@@ -142,3 +142,26 @@ def test_every_rule_is_a_mean_between_the_members(vals: list[float]) -> None:
     for combine in ("mean_ratio", "mean_log", "mean_prob"):
         out = combine_log_ratios(log_r, combine).item()
         assert lo - 1e-9 <= out <= hi + 1e-9, (combine, vals, out)
+
+
+def test_logit_members_give_log_sigmoid_ratios_on_every_path() -> None:
+    from bayesgrasp.nre.grasp_estimators import grasp_ratio_ensemble
+
+    base = grasp_ratio_ensemble(6, 3, seed=2, feature_dim=6, resolution=16, reduced_dim=3, hidden=(24, 16), labelled=False)
+    logit = RatioEnsemble(list(base.members), "mean_ratio", member_output="logit", log_base_rate=math.log(0.1))
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 3, 6, 16, 16, generator=g)
+    emb = logit.embed_x(x)
+    q = torch.randn(5, 4, generator=g)
+    h = torch.cat([torch.rand(5, 3, generator=g) * 0.3, q / q.norm(dim=-1, keepdim=True)], -1)
+    raw = base.member_log_r_embedded(h, emb[0], batched=False)  # the members' own outputs: logits here
+    expected = torch.log(torch.sigmoid(raw).mean(0)) - math.log(0.1)  # log mean_k p_k - log p(S = 1 | obs)
+    for got in (logit.forward_embedded(h, emb[0]), logit.embedded_evaluator(emb)(h), logit(h, x[0]),
+                combine_log_ratios(logit.member_log_r_embedded(h, emb[0], batched=False), "mean_ratio")):
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="member_output"):
+        RatioEnsemble(list(base.members), member_output="probability")
+    with pytest.raises(ValueError, match="log_base_rate"):
+        RatioEnsemble(list(base.members), member_output="logit", log_base_rate=0.5)
+    with pytest.raises(ValueError, match="logit"):
+        RatioEnsemble(list(base.members), log_base_rate=-1.0)

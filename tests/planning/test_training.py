@@ -19,7 +19,9 @@ from bayesgrasp.planning.proposals import PROPOSAL_BUILDERS, build_proposal
 from bayesgrasp.planning.sequential import component_rates, round_config
 from bayesgrasp.planning.training import (
     GraspTrainingConfig,
+    _sample_batch,
     _sample_positive_batch,
+    classifier_loss,
     grasp_loss,
     positive_loss,
     prepare_scenes,
@@ -216,3 +218,34 @@ def test_turned_copies_keep_labels_and_proposal_densities(data6, occupancy):
     assert not torch.equal(four.planes[0], four.planes[1])  # each turn is encoded on its own
     with pytest.raises(ValueError, match="turns"):
         prepare_scenes(data6 / "train", occupancy, turns=3)
+
+
+def test_classifier_formulation_is_unweighted_bce_and_plans_with_log_sigmoid_ratios(data6, occupancy, tmp_path):
+    data = prepare_scenes(data6 / "train", occupancy)
+    model, _ = train_grasp_model(data, occupancy, GraspTrainingConfig(**{**TINY, "steps": 1, "formulation": "classifier"}))
+    rate = data.weighted_positive_rate()
+    assert not model.labelled and model.success_rate == pytest.approx(rate)
+    assert model.ratio.member_output == "logit" and model.ratio.log_base_rate == pytest.approx(math.log(rate))
+    est = model.ratio.members[0]
+    g = torch.Generator().manual_seed(1)
+    s, rows = _sample_batch(data, 3, 8, g)
+    labels = data.success[rows].double()
+    with torch.no_grad():
+        for p in est.mlp[-1].parameters():
+            p.zero_()  # logit 0: p = 1/2 for every row, so the loss is log 2 whatever the labels
+        assert float(classifier_loss(est, data, s, rows)) == pytest.approx(math.log(2.0), abs=1e-6)
+        est.mlp[-1].bias.fill_(-2.0)  # p = sigmoid(-2) everywhere: the mean BCE of those labels, no weights
+        expected = float(torch.nn.functional.binary_cross_entropy(torch.full_like(labels, 1 / (1 + math.e ** 2)), labels))
+        assert float(classifier_loss(est, data, s, rows)) == pytest.approx(expected, rel=1e-5)
+        # The model's log ratio is log sigmoid(logit) - log p(S = 1 | obs): here log sigmoid(-2) - log rate.
+        h, x = data.h[:4], data.planes[:1]
+        log_r = model.ratio(h, x)
+        assert torch.allclose(log_r, torch.full_like(log_r, math.log(1 / (1 + math.e ** 2)) - math.log(rate)), atol=1e-5)
+        # p(S = 1 | h, obs) = r * rate = sigmoid(logit), as the theta = h models report it.
+        assert torch.allclose(torch.exp(log_r) * rate, torch.full_like(log_r, 1 / (1 + math.e ** 2)), atol=1e-6)
+    checkpoint.save(model, tmp_path / "c")
+    back = checkpoint.load(tmp_path / "c")
+    assert back.ratio.member_output == "logit"
+    assert torch.allclose(back.ratio(data.h[:4], data.planes[:1]), model.ratio(data.h[:4], data.planes[:1]))
+    with pytest.raises(ValueError, match="formulation"):
+        GraspTrainingConfig(formulation="unweighted")

@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grasps-per-scene", type=int, default=32)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--hidden", type=int, nargs="+", default=[128, 128], help="MLP widths (default 128 128)")
+    p.add_argument("--formulation", choices=("positive", "labelled", "classifier"), default="positive",
+                   help="positive: weighted NRE on successes (default); labelled: weighted labelled NRE; "
+                        "classifier: unweighted success classifier, every row counts (docs/BENCHMARKS.md 11.11)")
     p.add_argument("--max-scenes", type=int, default=None, help="use only the first N scenes of each folder")
     p.add_argument("--turns", type=int, choices=(1, 2, 4), default=4,
                    help="training copies of each scene turned by 360/turns degrees about the vertical (default 4)")
@@ -75,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         occ = checkpoint.load(args.occupancy).eval()
     cfg = GraspTrainingConfig(n_members=args.members, steps=args.steps, scenes_per_batch=args.scenes_per_batch,
                               grasps_per_scene=args.grasps_per_scene, lr=args.lr, hidden=tuple(args.hidden),
-                              eval_every=args.eval_every, seed=args.seed)
+                              eval_every=args.eval_every, seed=args.seed, formulation=args.formulation)
     t0, c0 = time.perf_counter(), time.process_time()
     sets = {}
     for name, folders in (("train", args.data), ("val", args.val)):

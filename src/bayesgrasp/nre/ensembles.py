@@ -29,6 +29,7 @@ from bayesgrasp.models.checkpoint import (
 )
 
 COMBINES = ("mean_ratio", "mean_log", "mean_prob")
+MEMBER_OUTPUTS = ("log_ratio", "logit")
 
 
 def combine_log_ratios(log_r: torch.Tensor, combine: str) -> torch.Tensor:
@@ -66,9 +67,17 @@ class RatioEnsemble(nn.Module):
     be needed (grad mode on and a parameter requires grad) it is built afresh
     from differentiable views, so training through the ensemble is unchanged.
     ``member_log_r_embedded(..., batched=False)`` is the member-by-member form.
+
+    Member outputs.  With ``member_output="log_ratio"`` (default) a member's output is its
+    log r.  With ``"logit"`` the members are success classifiers, their output the logit of
+    p(S = 1 | theta, x), and their log ratio is ``log sigmoid(logit) - log_base_rate``
+    (r = p(S = 1 | h, obs) / p(S = 1 | obs) with ``log_base_rate`` = log p(S = 1 | obs), e.g. the
+    training scenes' rate under the prior): every ``member_log_r*`` method returns that log
+    ratio, so planners and the combine rules see a ratio either way.
     """
 
-    def __init__(self, members: Sequence[nn.Module], combine: str = "mean_ratio") -> None:
+    def __init__(self, members: Sequence[nn.Module], combine: str = "mean_ratio", *,
+                 member_output: str = "log_ratio", log_base_rate: float = 0.0) -> None:
         super().__init__()
         members = list(members)
         if not members:
@@ -78,17 +87,32 @@ class RatioEnsemble(nn.Module):
                 raise TypeError(f"members[{k}] must be an nn.Module, got {type(m).__name__}")
         if combine not in COMBINES:
             raise ValueError(f"combine must be one of {COMBINES}, got {combine!r}")
+        if member_output not in MEMBER_OUTPUTS:
+            raise ValueError(f"member_output must be one of {MEMBER_OUTPUTS}, got {member_output!r}")
+        if isinstance(log_base_rate, bool) or not isinstance(log_base_rate, (int, float)) \
+                or not math.isfinite(log_base_rate) or log_base_rate > 0:
+            raise ValueError(f"log_base_rate must be a finite number <= 0 (a log probability), got {log_base_rate!r}")
+        if member_output == "log_ratio" and log_base_rate != 0.0:
+            raise ValueError("log_base_rate applies to member_output='logit' only")
         self.members = nn.ModuleList(members)
         self.combine = combine
+        self.member_output = member_output
+        self.log_base_rate = float(log_base_rate)
         sizes = [getattr(m, "x_embedded_features", None) for m in members]
         self._embed_sizes: list[int] | None = sizes if all(isinstance(s, int) for s in sizes) else None  # type: ignore[assignment]
         self.x_embedded_features = sum(self._embed_sizes) if self._embed_sizes is not None else None
         self._stacked_cache: tuple[tuple[Any, ...], Any] | None = None
         self._param_list: tuple[tuple[int, ...], list[nn.Parameter]] | None = None
 
+    def _as_log_ratio(self, out: torch.Tensor) -> torch.Tensor:
+        """Members' outputs (K, *) -> their log ratios (K, *) (see the class docstring)."""
+        if self.member_output == "log_ratio":
+            return out
+        return F.logsigmoid(out) - self.log_base_rate
+
     def member_log_r(self, theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Per-member log r: theta (*a, D), x (*b, X) -> (K, broadcast(*a, *b))."""
-        return torch.stack([m(theta, x) for m in self.members])
+        return self._as_log_ratio(torch.stack([m(theta, x) for m in self.members]))
 
     def forward(self, theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """theta (*a, D), x (*b, X) -> combined log r (broadcast(*a, *b),)."""
@@ -151,9 +175,9 @@ class RatioEnsemble(nn.Module):
         if batched:
             stacked = self.stacked(detach=not self._needs_parameter_grad())
             if stacked is not None:
-                return stacked.member_log_r_embedded(theta, x_embedded)
+                return self._as_log_ratio(stacked.member_log_r_embedded(theta, x_embedded))
         parts = x_embedded.split(sizes, dim=-1)
-        return torch.stack([m.forward_embedded(theta, e) for m, e in zip(self.members, parts)])
+        return self._as_log_ratio(torch.stack([m.forward_embedded(theta, e) for m, e in zip(self.members, parts)]))
 
     def forward_embedded(self, theta: torch.Tensor, x_embedded: torch.Tensor) -> torch.Tensor:
         """theta (*a, D), x_embedded (*b, sum_k E_k) -> (broadcast(*a, *b),)."""
@@ -196,13 +220,19 @@ class RatioEnsemble(nn.Module):
                 out = stacked.member_log_r_inference(flat, prepared["planes"], prepared["stack"])  # (K, 1, M)
             else:
                 out = stacked.member_log_r_planes(flat, prepared["planes"])
-            return combine_log_ratios(out.reshape(out.shape[0], *shape), self.combine)
+            return combine_log_ratios(self._as_log_ratio(out.reshape(out.shape[0], *shape)), self.combine)
 
         return log_r
 
     def get_config(self) -> dict[str, Any]:
-        return {"members": [module_to_config(m) for m in self.members], "combine": self.combine}
+        config: dict[str, Any] = {"members": [module_to_config(m) for m in self.members], "combine": self.combine}
+        if self.member_output != "log_ratio":  # the default stays out: older checkpoints' configs are unchanged
+            config["member_output"] = self.member_output
+            config["log_base_rate"] = self.log_base_rate
+        return config
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> RatioEnsemble:
-        return cls([module_from_config(m) for m in config["members"]], config.get("combine", "mean_ratio"))
+        return cls([module_from_config(m) for m in config["members"]], config.get("combine", "mean_ratio"),
+                   member_output=config.get("member_output", "log_ratio"),
+                   log_base_rate=float(config.get("log_base_rate", 0.0)))

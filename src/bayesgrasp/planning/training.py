@@ -25,7 +25,17 @@ Pipeline (the seed's Ch. 9-10, with the proposal correction):
      (h_j, S_i, obs) with h_j from the same scene, weights w_i and w_i w_j
      (:class:`~bayesgrasp.nre.losses.LabelledNRELoss`'s rule, :func:`grasp_loss`).
 
-   They share the optimum for S = 1, but not the statistics: with ~3 %
+   - ``"classifier"``: theta = h, a success classifier p(S = 1 | h, obs) fitted by binary
+     cross-entropy on every row of a scene with **no importance weights**
+     (:func:`classifier_loss`): the conditional p(S | h, obs) does not depend on the proposal
+     that drew h, so rows from posterior proposals count in full, where the weighted losses
+     keep only their effective sample size (a few % of the rows once proposals follow a
+     posterior: docs/BENCHMARKS.md 11.11).  The ensemble turns the logits into
+     log r = log sigmoid(logit) - log p(S = 1 | obs) (``RatioEnsemble(member_output="logit")``),
+     p(S = 1 | obs) the training scenes' weighted rate under the prior; it is trusted where the
+     proposals had support (the prior's share of a mixture proposal covers the prior).
+
+   The first two share the optimum for S = 1, but not the statistics: with ~3 %
    successes under the prior, the labelled loss spends 97 % of every batch on
    S = 0 tuples whose joint and negative terms nearly cancel, and their
    gradient noise drowns the signal (docs/BENCHMARKS.md, section 6, compares the
@@ -70,7 +80,10 @@ from bayesgrasp.nre.losses import LabelledNRELoss
 from bayesgrasp.planning.posterior import GraspModel
 from bayesgrasp.planning.proposals import OccupancyPriorProposal
 
-__all__ = ["GraspTrainingConfig", "SceneTensors", "grasp_loss", "positive_loss", "prepare_scenes", "train_grasp_model"]
+__all__ = [
+    "FORMULATIONS", "GraspTrainingConfig", "SceneTensors", "classifier_loss", "grasp_loss", "positive_loss", "prepare_scenes",
+    "train_grasp_model",
+]
 
 
 @dataclass
@@ -287,6 +300,9 @@ def prepare_scenes(
                         log_w, starts, dof, weighting, [str(d.folder) for d in datasets])
 
 
+FORMULATIONS = ("positive", "labelled", "classifier")
+
+
 @dataclass
 class GraspTrainingConfig:
     """Hyper-parameters of :func:`train_grasp_model` (all recorded in the checkpoint's history).
@@ -302,8 +318,9 @@ class GraspTrainingConfig:
         val_batches: fixed validation batches per evaluation.
         reduced_dim, hidden, crop_k, box_k: estimator sizes (see GraspRatioEstimator).
         formulation: ``"positive"`` (default: NRE of r(h | obs) = p(h | S = 1, obs) / p(h | obs),
-            successful grasps against any grasp of the same scene, theta = h) or
-            ``"labelled"`` (theta = [h, S], :class:`~bayesgrasp.nre.losses.LabelledNRELoss`).
+            successful grasps against any grasp of the same scene, theta = h),
+            ``"labelled"`` (theta = [h, S], :class:`~bayesgrasp.nre.losses.LabelledNRELoss`) or
+            ``"classifier"`` (theta = h, unweighted binary cross-entropy on S; the module docstring).
         seed: member k uses weights seed ``seed + k`` and batch stream ``seed + 1000 (k + 1)``.
     """
 
@@ -338,8 +355,8 @@ class GraspTrainingConfig:
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
             raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
-        if self.formulation not in ("positive", "labelled"):
-            raise ValueError(f"formulation must be 'positive' or 'labelled', got {self.formulation!r}")
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"formulation must be one of {FORMULATIONS}, got {self.formulation!r}")
         self.hidden = tuple(int(w) for w in self.hidden)
         self.box_k = tuple(int(k) for k in self.box_k)  # type: ignore[assignment]
 
@@ -406,6 +423,19 @@ def grasp_loss(estimator: torch.nn.Module, data: SceneTensors, scenes: torch.Ten
     return (w * F.softplus(-log_r[0])).sum() / w.sum() + (w_neg * F.softplus(log_r[1])).sum() / w_neg.sum()
 
 
+def classifier_loss(estimator: torch.nn.Module, data: SceneTensors, scenes: torch.Tensor, rows: torch.Tensor,
+                    log_w_shift: float = 0.0) -> torch.Tensor:
+    """Binary cross-entropy of the success logit: scenes (n,), rows (n, m) -> scalar, unweighted.
+
+    The estimator's output is the logit of p(S = 1 | h, obs).  Rows are used as drawn: the
+    conditional does not depend on the proposal (``log_w_shift`` is unused, for the common signature).
+    """
+    h, s = data.h[rows], data.success[rows]  # (n, m, D), (n, m)
+    x_emb = estimator.embed_x(data.planes[scenes])  # (n, E)
+    logit = estimator.forward_embedded(h, x_emb[:, None, :])  # (n, m)
+    return F.binary_cross_entropy_with_logits(logit, s.to(logit.dtype))
+
+
 def _evaluate(est: torch.nn.Module, data: SceneTensors, batches: list[tuple[torch.Tensor, ...]], shift: float,
               loss_fn: Callable[..., torch.Tensor]) -> float:
     est.eval()
@@ -444,8 +474,9 @@ def train_grasp_model(
     shift = float(train.log_w.max()) if train.weighting == "prior" else 0.0
     val_shift = float(val.log_w.max()) if (val is not None and val.weighting == "prior") else 0.0
     labelled = cfg.formulation == "labelled"
-    sample = _sample_batch if labelled else _sample_positive_batch
-    loss_fn = grasp_loss if labelled else positive_loss
+    classifier = cfg.formulation == "classifier"
+    sample = _sample_batch if (labelled or classifier) else _sample_positive_batch
+    loss_fn = grasp_loss if labelled else (classifier_loss if classifier else positive_loss)
     for name, d in (("train", train), ("val", val)):
         if d is not None and not labelled and len(d.positive_scenes) == 0:
             raise ValueError(f"the {name} scenes hold no successful grasp: nothing to learn r(h | S = 1, obs) from")
@@ -489,9 +520,10 @@ def train_grasp_model(
         members.append(est)
         history_members.append({"member": k, "best_val": best_val if val is not None else None, "curve": curve,
                                 "skipped_steps": skipped, "cpu_s": time.process_time() - t0})
-    ensemble = RatioEnsemble(members, "mean_ratio")
     # theta = h models need p(S = 1 | obs) to report p(S = 1 | h): the training scenes' rate under the prior.
     rate = None if labelled else min(max(train.weighted_positive_rate(), 1e-6), 1.0)
+    ensemble = RatioEnsemble(members, "mean_ratio", member_output="logit", log_base_rate=math.log(rate)) if classifier \
+        else RatioEnsemble(members, "mean_ratio")
     model = GraspModel(occupancy, ensemble, train.dof, labelled=labelled, success_rate=rate)
     history = {
         "config": asdict(cfg), "train": train.summary(), "val": val.summary() if val is not None else None,
