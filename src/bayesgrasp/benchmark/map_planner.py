@@ -51,10 +51,10 @@ __all__ = ["MAPPlanner", "planning_observation"]
 
 #: Keyword options of :func:`~bayesgrasp.planning.planner.plan` a planner may set (``generator``
 #: belongs to the planner, ``objective`` is its own argument, ``extra_timing`` is ``plan``'s).
-_PLAN_OPTIONS = (frozenset(inspect.signature(plan_posterior).parameters) | {"prior_sampler"}) - {
+_PLAN_OPTIONS = (frozenset(inspect.signature(plan_posterior).parameters) | {"prior_sampler", "approach_kappa"}) - {
     "posterior", "generator", "objective", "extra_timing"}
 #: The same for the amortised planner (:func:`~bayesgrasp.planning.planner.plan_amortised`).
-_AMORTISED_OPTIONS = (frozenset(inspect.signature(plan_amortised).parameters) | {"prior_sampler"}) - {
+_AMORTISED_OPTIONS = (frozenset(inspect.signature(plan_amortised).parameters) | {"prior_sampler", "approach_kappa"}) - {
     "posterior", "head", "generator", "extra_timing"}
 
 

@@ -636,12 +636,17 @@ class OccupancyGraspPrior(Distribution):
         dof: 4 (top-down, h on R^3 x S^1, D = 5) or 6 (R^3 x S^3, D = 7).
         fingertip_offset: d, metres from the grasp frame origin along +z to
             the point the prior is about (Panda: 0.05).
+        orientation: 6-DoF only: the orientation factor instead of the uniform one, a
+            distribution on S^3 with ``log_prob`` and ``sample(shape, generator)``, e.g.
+            :class:`~bayesgrasp.distributions.approach.ApproachVonMisesFisher` (approach from above).
+            ``None`` (default): uniform, p(h) = p(c(h)) / area(S^k).
     """
 
     arg_constraints: dict = {}
     has_rsample = False
 
-    def __init__(self, point_prior: OccupancyPointPrior, dof: int, *, fingertip_offset: float = PANDA_FINGERTIP_OFFSET) -> None:
+    def __init__(self, point_prior: OccupancyPointPrior, dof: int, *, fingertip_offset: float = PANDA_FINGERTIP_OFFSET,
+                 orientation: Distribution | None = None) -> None:
         if not isinstance(point_prior, OccupancyPointPrior):
             raise TypeError(f"point_prior must be an OccupancyPointPrior, got {type(point_prior).__name__}")
         if dof not in (4, 6):
@@ -651,7 +656,13 @@ class OccupancyGraspPrior(Distribution):
         self.point_prior = point_prior
         self.dof = dof
         self.fingertip_offset = float(fingertip_offset)
-        self.orientation = UniformSphere(1 if dof == 4 else 3, dtype=torch.float64)
+        if orientation is not None:
+            if dof != 6:
+                raise ValueError("an orientation prior applies to 6-DoF grasps (top-down ones approach straight down)")
+            if not (callable(getattr(orientation, "log_prob", None)) and callable(getattr(orientation, "sample", None))):
+                raise TypeError(f"orientation needs log_prob and sample, got {type(orientation).__name__}")
+        self.uniform_orientation = orientation is None
+        self.orientation = UniformSphere(1 if dof == 4 else 3, dtype=torch.float64) if orientation is None else orientation
         self.manifold: Manifold = R3S1() if dof == 4 else R3S3()
         super().__init__(torch.Size(), torch.Size([self.manifold.ambient_dim]), validate_args=False)
 
@@ -663,7 +674,9 @@ class OccupancyGraspPrior(Distribution):
         """(*, D) -> (*,): log p(c(h) | o = 1, P) - log area(S^k)."""
         h = check_tensor(value, "h")
         self.manifold.check_point(h, "h")
-        return self.point_prior.log_prob(self.grasp_point(h)) - self.orientation.log_area
+        if self.uniform_orientation:
+            return self.point_prior.log_prob(self.grasp_point(h)) - self.orientation.log_area
+        return self.point_prior.log_prob(self.grasp_point(h)) + self.orientation.log_prob(h[..., 3:]).to(h.dtype)
 
     def sample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size(), generator: SeedLike | None = None) -> torch.Tensor:
         """(*sample_shape, D): c from the point prior, q uniform, x = c - d R(q) e_z."""
@@ -678,4 +691,5 @@ class OccupancyGraspPrior(Distribution):
         return torch.cat([c - grasp_point(h0, self.fingertip_offset), q], dim=-1)
 
     def __repr__(self) -> str:
-        return f"OccupancyGraspPrior(dof={self.dof}, fingertip_offset={self.fingertip_offset}, {self.point_prior!r})"
+        extra = "" if self.uniform_orientation else f", orientation={self.orientation!r}"
+        return f"OccupancyGraspPrior(dof={self.dof}, fingertip_offset={self.fingertip_offset}, {self.point_prior!r}{extra})"

@@ -573,6 +573,7 @@ def plan(
     *,
     generator: SeedLike,
     prior_sampler: str = "envelope",
+    approach_kappa: float = 0.0,
     arm: Any = None,
     max_replans: int = 3,
     min_probability: float | None = None,
@@ -600,6 +601,9 @@ def plan(
         prior_sampler: "envelope" (default: rejection from a grid envelope,
             checked at every proposal: several times fewer occupancy evaluations, the same law,
             docs/BENCHMARKS.md section 12), "rejection" (from the uniform box, exact) or "hmc".
+        approach_kappa: 6-DoF: 0 (default: uniform orientations) or the concentration of a
+            von Mises-Fisher prior on the approach axis about straight down (a grasp from above is
+            preferred; docs/BENCHMARKS.md 11.12); see :meth:`GraspPosterior.from_model`.
         arm: None (default: grasps for a free hand, as always) or a
             :class:`~bayesgrasp.planning.motion.MotionPlanner` (an arm in a world holding the
             scene; on a real robot ``MotionPlanner.from_observation(observation, arm_spec, hand)``,
@@ -662,7 +666,8 @@ def plan(
     g = torch_generator(generator)
     t = time.perf_counter()
     cloud_seed = int(torch.randint(0, 2**62, (1,), generator=g))
-    posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler)
+    posterior = GraspPosterior.from_model(model, observation, rng=cloud_seed, prior_sampler=prior_sampler,
+                                          approach_kappa=approach_kappa)
     planner = plan_posterior if amortised is None else (
         lambda post, **kw: plan_amortised(post, amortised, **kw))
     result = planner(posterior, generator=g, extra_timing={"posterior": time.perf_counter() - t}, **options)

@@ -93,6 +93,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from bayesgrasp.distributions.approach import ApproachVonMisesFisher
 from bayesgrasp.distributions.occupancy_prior import (
     PANDA_FINGERTIP_OFFSET,
     OccupancyGraspPrior,
@@ -314,6 +315,7 @@ class GraspPosterior:
         rng: NumpySeedLike,
         prior_sampler: str = "envelope",
         hmc_options: dict[str, Any] | None = None,
+        approach_kappa: float = 0.0,
     ) -> GraspPosterior:
         """Encode ``observation`` once and assemble prior + ratio.
 
@@ -325,6 +327,10 @@ class GraspPosterior:
             prior_sampler: "envelope" (default: rejection from a grid envelope,
                 checked at every proposal, docs/BENCHMARKS.md section 12), "rejection" (from the
                 uniform box, exact, several times slower) or "hmc" for prior draws.
+            approach_kappa: 6-DoF only: 0 (default) keeps the uniform orientation prior; kappa > 0
+                makes the approach axis von Mises-Fisher about straight down with that concentration
+                (:class:`~bayesgrasp.distributions.approach.ApproachVonMisesFisher`): the MAP, the
+                prior draws and p(S = 1 | obs) are then under that prior.
         """
         if not isinstance(model, GraspModel):
             raise TypeError(f"model must be a GraspModel, got {type(model).__name__}")
@@ -348,7 +354,15 @@ class GraspPosterior:
             network_log_occupancy(model.occupancy, planes), model.prior_low, model.prior_high,
             sampler=prior_sampler, hmc_options=hmc_options,
         )
-        prior = OccupancyGraspPrior(point_prior, model.dof, fingertip_offset=model.fingertip_offset)
+        if isinstance(approach_kappa, bool) or not isinstance(approach_kappa, (int, float)) \
+                or not (math.isfinite(approach_kappa) and approach_kappa >= 0):
+            raise ValueError(f"approach_kappa must be a finite number >= 0, got {approach_kappa!r}")
+        orientation = None
+        if approach_kappa > 0:
+            if model.dof != 6:
+                raise ValueError("approach_kappa applies to 6-DoF models (top-down grasps approach straight down)")
+            orientation = ApproachVonMisesFisher(float(approach_kappa))
+        prior = OccupancyGraspPrior(point_prior, model.dof, fingertip_offset=model.fingertip_offset, orientation=orientation)
         ratio = model.ratio
         labelled = model.labelled
         # An ensemble evaluates its members in one batched pass against planes prepared once here.
@@ -433,7 +447,8 @@ class GraspPosterior:
         point_prior = prior.point_prior
         est = point_prior.estimate_log_normalizer(n_normalizer, generator=generator)
         normalised = OccupancyGraspPrior(point_prior.with_log_normalizer(min(est.log_z, 0.0)), self.dof,
-                                         fingertip_offset=prior.fingertip_offset)
+                                         fingertip_offset=prior.fingertip_offset,
+                                         orientation=None if prior.uniform_orientation else prior.orientation)
         out = copy.copy(self)
         out.prior = normalised
         out.posterior = Posterior(normalised, self.posterior.log_ratio, self.manifold,
