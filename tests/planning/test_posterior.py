@@ -245,3 +245,27 @@ def test_unweighted_proposal_training_is_calibrated_to_the_proposal_instead():
     assert tv < 0.05
     assert abs(mean_r1 - ratio_pq) < 0.08 and abs(mean_r1 - 1.0) > 0.2
     assert max_err > 0.2
+
+
+def test_approach_kappa_gives_the_prior_an_approach_factor_and_plans_from_above():
+    from bayesgrasp.distributions.approach import ApproachVonMisesFisher, approach_axis
+    from bayesgrasp.planning import plan
+
+    model = small_model(6)
+    post = GraspPosterior.from_model(model, cloud(), rng=0, approach_kappa=6.0)
+    assert isinstance(post.prior.orientation, ApproachVonMisesFisher) and post.prior.orientation.kappa == 6.0
+    h = post.prior.sample((4000,), generator=1)
+    assert float((-approach_axis(h[:, 3:])[:, 2]).mean()) == pytest.approx(1 / np.tanh(6.0) - 1 / 6.0, abs=0.02)
+    plain = GraspPosterior.from_model(model, cloud(), rng=0)
+    # Same point prior and ratio; the log prior differs by the orientation factor only.
+    diff = post.log_prior(h) - plain.log_prior(h)
+    torch.testing.assert_close(diff, post.prior.orientation.log_prob(h[:, 3:]) + 2 * np.log(np.pi) + np.log(2.0))
+    torch.testing.assert_close(post.log_ratio(h), plain.log_ratio(h))
+    # The MAP of an untrained ratio is pulled towards approaching from above.
+    down = [float(-approach_axis(plan(cloud(), model, generator=s, approach_kappa=k, n_prior=200, steps=5)
+                                 .map_result.point[3:7])[2]) for k in (0.0, 30.0) for s in range(3)]
+    assert min(down[3:]) > 0.9 and sum(down[3:]) > sum(down[:3])
+    with pytest.raises(ValueError, match="6-DoF"):
+        GraspPosterior.from_model(small_model(4), cloud(), rng=0, approach_kappa=2.0)
+    with pytest.raises(ValueError, match="approach_kappa"):
+        GraspPosterior.from_model(model, cloud(), rng=0, approach_kappa=-1.0)
