@@ -269,3 +269,17 @@ def test_approach_kappa_gives_the_prior_an_approach_factor_and_plans_from_above(
         GraspPosterior.from_model(small_model(4), cloud(), rng=0, approach_kappa=2.0)
     with pytest.raises(ValueError, match="approach_kappa"):
         GraspPosterior.from_model(model, cloud(), rng=0, approach_kappa=-1.0)
+
+
+def test_a_model_carries_its_approach_prior(tmp_path):
+    base = small_model(6)
+    model = GraspModel(base.occupancy, base.ratio, 6, n_points=256, approach_kappa=3.0)
+    assert "approach_kappa" not in base.get_config()  # 0 stays out: older checkpoints keep their checksums
+    checkpoint.save(model, tmp_path / "m")
+    back = checkpoint.load(tmp_path / "m")
+    assert back.approach_kappa == 3.0
+    post = GraspPosterior.from_model(back, cloud(), rng=0)  # the model's own by default
+    assert post.prior.orientation.kappa == 3.0
+    assert GraspPosterior.from_model(back, cloud(), rng=0, approach_kappa=0.0).prior.uniform_orientation
+    with pytest.raises(ValueError, match="6-DoF"):
+        GraspModel(small_model(4).occupancy, small_model(4).ratio, 4, approach_kappa=1.0)

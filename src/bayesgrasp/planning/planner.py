@@ -573,7 +573,7 @@ def plan(
     *,
     generator: SeedLike,
     prior_sampler: str = "envelope",
-    approach_kappa: float = 0.0,
+    approach_kappa: float | None = None,
     arm: Any = None,
     max_replans: int = 3,
     min_probability: float | None = None,
@@ -601,7 +601,8 @@ def plan(
         prior_sampler: "envelope" (default: rejection from a grid envelope,
             checked at every proposal: several times fewer occupancy evaluations, the same law,
             docs/BENCHMARKS.md section 12), "rejection" (from the uniform box, exact) or "hmc".
-        approach_kappa: 6-DoF: 0 (default: uniform orientations) or the concentration of a
+        approach_kappa: None (default: the model's :attr:`GraspModel.approach_kappa`, 0 for the
+            models shipped before it), 0 (uniform orientations) or, 6-DoF, the concentration of a
             von Mises-Fisher prior on the approach axis about straight down (a grasp from above is
             preferred; docs/BENCHMARKS.md 11.12); see :meth:`GraspPosterior.from_model`.
         arm: None (default: grasps for a free hand, as always) or a

@@ -119,6 +119,13 @@ from bayesgrasp.rng import NumpySeedLike, SeedLike, torch_generator
 __all__ = ["GraspModel", "GraspPosterior", "SuccessRateEstimate"]
 
 
+def _check_approach_kappa(kappa: object, dof: int) -> None:
+    if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (math.isfinite(kappa) and kappa >= 0):
+        raise ValueError(f"approach_kappa must be a finite number >= 0, got {kappa!r}")
+    if kappa > 0 and dof != 6:
+        raise ValueError("approach_kappa applies to 6-DoF models (top-down grasps approach straight down)")
+
+
 @register_checkpointable("GraspModel")
 class GraspModel(nn.Module):
     """Occupancy network + ratio (ensemble) + prior settings: everything ``plan`` needs.
@@ -144,6 +151,11 @@ class GraspModel(nn.Module):
             outcomes of such grasps: a local maximum of the learned ratio is where it is most
             over-confident (the winner's curse; docs/BENCHMARKS.md section 11.7), so a map fitted
             on prior and posterior draws does not hold there.  None: ``calibrator`` for them too.
+        approach_kappa: 6-DoF: the concentration of the approach prior the model plans with by
+            default (:class:`~bayesgrasp.distributions.approach.ApproachVonMisesFisher`; 0: uniform
+            orientations, every model before issue 13's classifier round). Part of the model because
+            a ratio is paired with the prior it was selected with; ``plan(..., approach_kappa=)``
+            overrides it.
     """
 
     def __init__(
@@ -161,10 +173,12 @@ class GraspModel(nn.Module):
         success_rate: float | None = None,
         calibrator: Calibrator | dict[str, Any] | None = None,
         optimum_calibrator: Calibrator | dict[str, Any] | None = None,
+        approach_kappa: float = 0.0,
     ) -> None:
         super().__init__()
         if dof not in (4, 6):
             raise ValueError(f"dof must be 4 or 6, got {dof!r}")
+        _check_approach_kappa(approach_kappa, dof)
         for name, mod in (("occupancy", occupancy), ("ratio", ratio)):
             if not isinstance(mod, nn.Module):
                 raise TypeError(f"{name} must be an nn.Module, got {type(mod).__name__}")
@@ -202,6 +216,7 @@ class GraspModel(nn.Module):
         self.success_rate = None if success_rate is None else float(success_rate)
         self.calibrator = as_calibrator(calibrator)
         self.optimum_calibrator = as_calibrator(optimum_calibrator)
+        self.approach_kappa = float(approach_kappa)
 
     def get_config(self) -> dict[str, Any]:
         return {
@@ -217,6 +232,8 @@ class GraspModel(nn.Module):
             "success_rate": self.success_rate,
             **({} if self.calibrator is None else {"calibrator": self.calibrator.to_dict()}),
             **({} if self.optimum_calibrator is None else {"optimum_calibrator": self.optimum_calibrator.to_dict()}),
+            # Left out at 0: the configs (and checksums) of the models shipped before it stay the same.
+            **({} if self.approach_kappa == 0.0 else {"approach_kappa": self.approach_kappa}),
         }
 
     @classmethod
@@ -315,7 +332,7 @@ class GraspPosterior:
         rng: NumpySeedLike,
         prior_sampler: str = "envelope",
         hmc_options: dict[str, Any] | None = None,
-        approach_kappa: float = 0.0,
+        approach_kappa: float | None = None,
     ) -> GraspPosterior:
         """Encode ``observation`` once and assemble prior + ratio.
 
@@ -327,8 +344,9 @@ class GraspPosterior:
             prior_sampler: "envelope" (default: rejection from a grid envelope,
                 checked at every proposal, docs/BENCHMARKS.md section 12), "rejection" (from the
                 uniform box, exact, several times slower) or "hmc" for prior draws.
-            approach_kappa: 6-DoF only: 0 (default) keeps the uniform orientation prior; kappa > 0
-                makes the approach axis von Mises-Fisher about straight down with that concentration
+            approach_kappa: None (default): the model's own (:attr:`GraspModel.approach_kappa`);
+                0 keeps the uniform orientation prior; kappa > 0 (6-DoF only) makes the approach
+                axis von Mises-Fisher about straight down with that concentration
                 (:class:`~bayesgrasp.distributions.approach.ApproachVonMisesFisher`): the MAP, the
                 prior draws and p(S = 1 | obs) are then under that prior.
         """
@@ -354,14 +372,9 @@ class GraspPosterior:
             network_log_occupancy(model.occupancy, planes), model.prior_low, model.prior_high,
             sampler=prior_sampler, hmc_options=hmc_options,
         )
-        if isinstance(approach_kappa, bool) or not isinstance(approach_kappa, (int, float)) \
-                or not (math.isfinite(approach_kappa) and approach_kappa >= 0):
-            raise ValueError(f"approach_kappa must be a finite number >= 0, got {approach_kappa!r}")
-        orientation = None
-        if approach_kappa > 0:
-            if model.dof != 6:
-                raise ValueError("approach_kappa applies to 6-DoF models (top-down grasps approach straight down)")
-            orientation = ApproachVonMisesFisher(float(approach_kappa))
+        kappa = getattr(model, "approach_kappa", 0.0) if approach_kappa is None else approach_kappa
+        _check_approach_kappa(kappa, model.dof)
+        orientation = ApproachVonMisesFisher(float(kappa)) if kappa > 0 else None
         prior = OccupancyGraspPrior(point_prior, model.dof, fingertip_offset=model.fingertip_offset, orientation=orientation)
         ratio = model.ratio
         labelled = model.labelled
