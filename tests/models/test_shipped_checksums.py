@@ -107,3 +107,14 @@ def test_shipped_round1_model_loads_by_name_and_is_pinned() -> None:
         models.load_grasp_model(6, "grasp6_r2")  # not shipped, no such path
     meta = json.loads((models.MODELS_DIR / "grasp6_r1.json").read_text())
     assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r1"]
+
+
+def test_shipped_classifier_model_carries_its_approach_prior_and_calibrators() -> None:
+    m = models.load_grasp_model(6, "grasp6_r3")
+    assert int(m.dof) == 6 and m.approach_kappa == 2.0
+    assert m.ratio.member_output == "logit" and m.ratio.log_base_rate < 0
+    assert m.optimum_calibrator is not None
+    meta = json.loads((models.MODELS_DIR / "grasp6_r3.json").read_text())
+    assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r3"]
+    # the same weights as its uncalibrated training output, only the config differs from grasp6_r1's kind
+    assert meta["config"]["approach_kappa"] == 2.0

@@ -126,6 +126,10 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # the 6-DoF default.
     "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
+    # Issue 13's classifier round (``--formulation classifier``, round-1 + round-2 data) with the approach
+    # prior it plans with (``approach_kappa`` 2) and its optimum calibrator: ``--model grasp6_r3``. Not yet the
+    # default (the amortised head and the default's calibration measurements are grasp6_r1's).
+    "grasp6_r3": "0bc674237c7109799de690907a0eaed4425fd8350a1ec99a0bb13776fdc84902",
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
