@@ -116,5 +116,4 @@ def test_shipped_classifier_model_carries_its_approach_prior_and_calibrators() -
     assert m.optimum_calibrator is not None
     meta = json.loads((models.MODELS_DIR / "grasp6_r3.json").read_text())
     assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r3"]
-    # the same weights as its uncalibrated training output, only the config differs from grasp6_r1's kind
     assert meta["config"]["approach_kappa"] == 2.0
