@@ -256,3 +256,15 @@ def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
     assert model_fingerprint(model) == fp
     model.max_opening = 0.07  # a planning parameter does change it
     assert model_fingerprint(model) != fp
+
+
+def test_the_classifier_models_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation):
+    model = models.load_grasp_model(6, "grasp6_r3")
+    head = models.load_amortised_head("amortised6_r3")
+    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r3"] == "grasp6_r3"
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r3"
+    full = plan(held_out_observation, model, generator=5)
+    fast = plan(held_out_observation, model, generator=5, amortised=head)
+    assert fast.best.log_posterior >= full.best.log_posterior - 1.0
+    with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
+        plan(held_out_observation, models.load_default_grasp_model(6), generator=5, amortised=head)

@@ -133,6 +133,7 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
+    "amortised6_r3": "7606cc0d51c81c1d0ac1659ff80f9a88a976920d20a24f7fc2bfb14b40c252ba",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -330,6 +331,7 @@ def load_default_scene6_model() -> nn.Module:
 SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised6_r1": "grasp6_r1",
     "amortised4_default": "grasp4_default",
+    "amortised6_r3": "grasp6_r3",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
