@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 from pathlib import Path
 
@@ -15,3 +16,11 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown CPU"
+
+
+def parse_kinds(parser: argparse.ArgumentParser, text: str, known: tuple[str, ...], option: str = "--kinds") -> list[str]:
+    """A comma-separated list of calibrator kinds, each one of ``known`` (``parser.error`` otherwise)."""
+    kinds = [k for k in text.split(",") if k]
+    if not kinds or set(kinds) - set(known):
+        parser.error(f"{option} must name some of {known}, got {text!r}")
+    return kinds

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _common import cpu_name  # benchmarks/ is on sys.path when run as a script
+from _common import cpu_name, parse_kinds  # benchmarks/ is on sys.path when run as a script
 
 KINDS = ("temperature", "isotonic")
 _STREAM_CLOUD, _STREAM_SUCCESS = 11, 12
@@ -189,9 +189,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--no-progress", action="store_true", help="no per-scene lines on stderr")
     args = parser.parse_args(argv)
-    kinds = [k for k in args.kinds.split(",") if k]
-    if not kinds or set(kinds) - set(KINDS):
-        parser.error(f"--kinds must name some of {KINDS}, got {args.kinds!r}")
+    kinds = parse_kinds(parser, args.kinds, KINDS)
     args.kinds = kinds
     return args
 

@@ -1,6 +1,11 @@
-"""Analytic scenes shared by the benchmark tests: a box on the table rendered by exact ray casting."""
+"""Shared by the benchmark tests: analytic scenes (a box on the table rendered by exact ray casting) and a
+loader for the scripts in ``benchmarks/``."""
 
 from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,3 +83,32 @@ def sim_single_block():
         return world, gripper, Observation(depths, intr.K, np.stack(views))
 
     return make
+
+
+BENCH_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
+
+
+@pytest.fixture(scope="session")
+def load_bench():
+    """``load_bench(name)`` -> the script ``benchmarks/<name>.py`` as a module.
+
+    Imported with ``benchmarks/`` on ``sys.path`` (the scripts import ``benchmarks/_common.py``) and
+    registered in ``sys.modules`` (dataclasses resolve their module through it); removed after the session.
+    """
+    loaded: list[str] = []
+
+    def load(name: str):
+        sys.path.insert(0, str(BENCH_DIR))
+        try:
+            spec = importlib.util.spec_from_file_location(name, BENCH_DIR / f"{name}.py")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            spec.loader.exec_module(module)
+        finally:
+            sys.path.remove(str(BENCH_DIR))
+        loaded.append(name)
+        return module
+
+    yield load
+    for name in loaded:
+        sys.modules.pop(name, None)

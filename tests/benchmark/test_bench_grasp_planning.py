@@ -2,31 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-BENCH_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    sys.path.insert(0, str(BENCH_DIR))  # the script imports benchmarks/_common.py
-    try:
-        spec = importlib.util.spec_from_file_location("bench_grasp_planning", BENCH_DIR / "bench_grasp_planning.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(BENCH_DIR))
-    yield module
-    sys.modules.pop(spec.name, None)
+def bench(load_bench):
+    return load_bench("bench_grasp_planning")
 
 
 def test_wilson_interval_known_values(bench):

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,21 +12,10 @@ from bayesgrasp.experiments.ch8.config import budget_config
 from bayesgrasp.inference.calibration import calibrator_from_dict
 from bayesgrasp.models import checkpoint
 
-BENCH_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    sys.path.insert(0, str(BENCH_DIR))  # the script imports benchmarks/_common.py
-    try:
-        spec = importlib.util.spec_from_file_location("bench_scene6_calibration", BENCH_DIR / "bench_scene6_calibration.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(BENCH_DIR))
-    yield module
-    sys.modules.pop(spec.name, None)
+def bench(load_bench):
+    return load_bench("bench_scene6_calibration")
 
 
 def _fake_run(folder: Path) -> Path:

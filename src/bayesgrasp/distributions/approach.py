@@ -15,9 +15,10 @@ kappa 5, 0.90 at kappa 10).
 
 Why: on the standard benchmark the MAP grasps whose approach leans more than ~37 degrees from
 vertical (a . d < 0.8) succeeded 38-53 % of the time against 53-70 % for the others, while the
-ratio models predicted the same success for both (docs/BENCHMARKS.md 11.12): a lift is
-vertical, and a tilted grasp holds the weight at an angle to its contact normals.  The prior
-states that physical fact; the learned ratio does not see it in the data.
+ratio models predicted the same success for both (docs/BENCHMARKS.md 11.12).  Measured there:
+with the weighted-NRE model ``grasp6_r1`` the prior changes nothing (its tilted grasps went to
+objects where a vertical one fails as often); with the success classifier ``grasp6_r3`` it is what
+turns the classifier's better discrimination into more successful grasps (+0.23 successes per round).
 """
 
 from __future__ import annotations

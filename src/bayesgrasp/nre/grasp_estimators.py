@@ -389,38 +389,68 @@ class StackedGraspEstimators:
 
         The same layout per member as :meth:`GraspRatioEstimator.features`.
         """
+        if self.first.dof == 4:
+            return self._features_4dof(planes, theta)
+        return self.features_6dof(planes.sample_normalized, theta)[0]
+
+    def _features_4dof(self, planes: FeaturePlanes, theta: torch.Tensor) -> torch.Tensor:
         est, k, c = self.first, self.k, self.reduced_dim
         h = theta[..., : est.h_dim]
         x = h[..., :3]
         lead = theta.shape[:-1]  # (B, M)
-        if est.dof == 4:
-            psi = planes.sample(grasp_point(h, est.fingertip_offset))  # (B, M, K C')
-            local = local_features_s1(planes, x, h[..., 3:5], size=est.crop_size, k=est.crop_k)
-            # (B, M, K C', k, k) -> (B, M, K, C' k k): member k's own flattened crop.
-            local = local.reshape(*lead, k, -1)
-            pose = [est._pose_features(h)]
-        else:
-            # As GraspRatioEstimator.features, with one rotation matrix per grasp for the pose
-            # feature and the box, and psi at c(h) and on the box read by one grid_sample per plane.
-            rot = quat_xyzw_to_matrix(h[..., 3:7])  # (B, M, 3, 3)
-            box = x[..., None, None, None, :] + torch.einsum("bmij,xyzj->bmxyzi", rot, self.box_offsets)
-            points = torch.cat([grasp_point(h, est.fingertip_offset).unsqueeze(-2), box.reshape(*lead, -1, 3)], dim=-2)
-            sampled = planes.sample_normalized(planes.normalize(points))  # (B, M, 1 + cells, K C')
-            psi = sampled[..., 0, :]
-            cells = sampled.shape[-2] - 1
-            # (B, M, cells, K, C') -> (B, M, K, C' * cells): member k's own flattened box, channel-major.
-            local = sampled[..., 1:, :].reshape(*lead, cells, k, c).permute(0, 1, 3, 4, 2).reshape(*lead, k, c * cells)
-            pos = 2.0 * (x - est.low.to(h.dtype)) / (est.high - est.low).to(h.dtype) - 1.0
-            pose = [torch.cat([pos, rot.flatten(-2)], dim=-1)]
+        psi = planes.sample(grasp_point(h, est.fingertip_offset))  # (B, M, K C')
+        local = local_features_s1(planes, x, h[..., 3:5], size=est.crop_size, k=est.crop_k)
+        # (B, M, K C', k, k) -> (B, M, K, C' k k): member k's own flattened crop.
+        local = local.reshape(*lead, k, -1)
+        pose = [est._pose_features(h)]
         if est.labelled:
             pose.append(theta[..., est.h_dim :])
+        return self._layout(pose, psi, local, lead)
+
+    def features_6dof(self, sample: Callable[[torch.Tensor], torch.Tensor], theta: torch.Tensor
+                      ) -> tuple[torch.Tensor, dict[str, Any]]:
+        """6-DoF MLP inputs (K, B, M, F) and what a hand-written backward reads.
+
+        As :meth:`GraspRatioEstimator.features`, with one rotation matrix per grasp for the pose
+        feature and the box, and psi at c(h) and on the box read by one call of ``sample``
+        (normalised points (B, M, 1 + cells, 3) -> (B, M, 1 + cells, K C'): the planes'
+        ``sample_normalized``, or :func:`~bayesgrasp.perception.feature_planes.sample_stacked`).
+
+        Returns:
+            the features, and ``{"h", "rot", "u", "n_pose", "cells"}`` (the grasps, their rotation
+            matrices, the normalised sample points, the pose feature's width, the box's cells).
+        """
+        est, k, c = self.first, self.k, self.reduced_dim
+        h = theta[..., : est.h_dim]
+        x = h[..., :3]
+        lead = theta.shape[:-1]  # (B, M)
+        rot = quat_xyzw_to_matrix(h[..., 3:7])  # (B, M, 3, 3)
+        box = x[..., None, None, None, :] + torch.einsum("bmij,xyzj->bmxyzi", rot, self.box_offsets)
+        points = torch.cat([grasp_point(h, est.fingertip_offset).unsqueeze(-2), box.reshape(*lead, -1, 3)], dim=-2)
+        u = 2.0 * (points - est.low) / (est.high - est.low) - 1.0  # FeaturePlanes.normalize
+        sampled = sample(u)  # (B, M, 1 + cells, K C')
+        psi = sampled[..., 0, :]
+        cells = sampled.shape[-2] - 1
+        # (B, M, cells, K, C') -> (B, M, K, C' * cells): member k's own flattened box, channel-major.
+        local = sampled[..., 1:, :].reshape(*lead, cells, k, c).permute(0, 1, 3, 4, 2).reshape(*lead, k, c * cells)
+        pos = 2.0 * (x - est.low.to(h.dtype)) / (est.high - est.low).to(h.dtype) - 1.0
+        pose = [torch.cat([pos, rot.flatten(-2)], dim=-1)]
+        if est.labelled:
+            pose.append(theta[..., est.h_dim :])
+        feats = self._layout(pose, psi, local, lead)
+        n_pose = sum(p.shape[-1] for p in pose)
+        return feats, {"h": h, "rot": rot, "u": u, "n_pose": n_pose, "cells": cells}
+
+    def _layout(self, pose: list[torch.Tensor], psi: torch.Tensor, local: torch.Tensor, lead: torch.Size) -> torch.Tensor:
+        """Pose parts (B, M, *), psi (B, M, K C'), local (B, M, K, L) -> member-major inputs (K, B, M, F)."""
+        k, c = self.k, self.reduced_dim
         pose_t = torch.cat(pose, dim=-1)
         shared = pose_t.unsqueeze(-2).expand(*lead, k, pose_t.shape[-1])
         feats = torch.cat([shared, psi.reshape(*lead, k, c), local], dim=-1)  # (B, M, K, F)
         return feats.movedim(-2, 0)
 
-    def mlp(self, feats: torch.Tensor) -> torch.Tensor:
-        """The K MLPs at once: (K, *, F) -> (K, *)."""
+    def mlp(self, feats: torch.Tensor, activations: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """The K MLPs at once: (K, *, F) -> (K, *); appends each hidden ReLU output (K, N, H) to ``activations``."""
         lead = feats.shape[1:-1]
         net = feats.reshape(self.k, -1, feats.shape[-1])
         last = len(self.weights) - 1
@@ -428,6 +458,8 @@ class StackedGraspEstimators:
             net = torch.baddbmm(b, net, w)
             if i < last:
                 net = torch.relu(net)
+                if activations is not None:
+                    activations.append(net)
         return net.reshape(self.k, *lead)
 
     def member_log_r_planes(self, theta: torch.Tensor, planes: FeaturePlanes) -> torch.Tensor:

@@ -4,9 +4,9 @@ MAP planning calls the ensemble of :class:`~bayesgrasp.nre.grasp_estimators.Stac
 on ten grasps 26 times per plan and needs d log r / d theta only (weights and the observation's
 planes are constants).  Under autograd such a call records ~120 nodes (the rotation, the gripper
 box, three plane samples, the feature layout, the K MLPs) and the backward walk costs more than
-the arithmetic.  :func:`member_log_r_6dof` computes the same operations in the same order (equal
-bit for bit to ``member_log_r_planes``, except that the three plane samples are one
-``grid_sample``, itself bit for bit the same) as one autograd node whose backward is written out:
+the arithmetic.  :func:`member_log_r_6dof` runs the batched form's own forward
+(``StackedGraspEstimators.features_6dof`` and ``mlp``, with the three plane samples in one
+``grid_sample``, bit for bit the same as three) as one autograd node whose backward is written out:
 
 - the K MLPs: transposed batched products and ReLU masks;
 - the feature layout: the pose part summed over members, psi and the box cells back into the
@@ -29,47 +29,23 @@ from typing import Any
 
 import torch
 
-from bayesgrasp.distributions.occupancy_prior import grasp_point
-from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix, quat_xyzw_to_matrix_backward
+from bayesgrasp.geometry.rotations import quat_xyzw_to_matrix_backward
 from bayesgrasp.perception.feature_planes import sample_stacked, sample_stacked_backward
 
 __all__ = ["member_log_r_6dof"]
 
 
 def _forward(stacked_est: Any, planes_stacked: torch.Tensor, theta: torch.Tensor, keep: bool):
-    """Per-member log r (K, B, M) of theta (B, M, T); with ``keep`` also what the backward reads."""
-    est, k, c = stacked_est.first, stacked_est.k, stacked_est.reduced_dim
-    h = theta[..., : est.h_dim]
-    x = h[..., :3]
-    lead = theta.shape[:-1]  # (B, M)
-    low, high = est.low.to(h.dtype), est.high.to(h.dtype)
-    rot = quat_xyzw_to_matrix(h[..., 3:7])  # (B, M, 3, 3)
-    box = x[..., None, None, None, :] + torch.einsum("bmij,xyzj->bmxyzi", rot, stacked_est.box_offsets)
-    points = torch.cat([grasp_point(h, est.fingertip_offset).unsqueeze(-2), box.reshape(*lead, -1, 3)], dim=-2)
-    u = 2.0 * (points - est.low) / (est.high - est.low) - 1.0  # FeaturePlanes.normalize
-    sampled = sample_stacked(planes_stacked, u)  # (B, M, 1 + cells, K C')
-    psi = sampled[..., 0, :]
-    cells = sampled.shape[-2] - 1
-    local = sampled[..., 1:, :].reshape(*lead, cells, k, c).permute(0, 1, 3, 4, 2).reshape(*lead, k, c * cells)
-    pos = 2.0 * (x - low) / (high - low) - 1.0
-    pose = [torch.cat([pos, rot.flatten(-2)], dim=-1)]
-    if est.labelled:
-        pose.append(theta[..., est.h_dim :])
-    pose_t = torch.cat(pose, dim=-1)
-    shared = pose_t.unsqueeze(-2).expand(*lead, k, pose_t.shape[-1])
-    feats = torch.cat([shared, psi.reshape(*lead, k, c), local], dim=-1).movedim(-2, 0)  # (K, B, M, F)
-    net = feats.reshape(k, -1, feats.shape[-1])
-    last = len(stacked_est.weights) - 1
-    acts: list[torch.Tensor] = []
-    for i, (w, b) in enumerate(zip(stacked_est.weights, stacked_est.biases)):
-        net = torch.baddbmm(b, net, w)
-        if i < last:
-            net = torch.relu(net)
-            acts.append(net)
-    out = net.reshape(k, *lead)
+    """Per-member log r (K, B, M) of theta (B, M, T); with ``keep`` also what the backward reads.
+
+    The batched form's own feature and MLP code, with the three plane samples in one call.
+    """
+    feats, saved = stacked_est.features_6dof(lambda u: sample_stacked(planes_stacked, u), theta)
+    acts: list[torch.Tensor] | None = [] if keep else None
+    out = stacked_est.mlp(feats, acts)
     if not keep:
         return out, None
-    return out, (h, rot, u, acts, pose_t.shape[-1], cells)
+    return out, (saved["h"], saved["rot"], saved["u"], acts, saved["n_pose"], saved["cells"])
 
 
 def _rotate_ez_backward(q: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

@@ -188,8 +188,9 @@ def sample_stacked(stacked: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
 
     Equal bit for bit to :meth:`FeaturePlanes.sample_normalized` (each batch entry of one
     ``grid_sample`` is computed as on its own, and the three samples are summed in the same
-    order, xy + xz + yz), with one call instead of three.  Not differentiable by itself: the
-    inference paths with hand-written gradients (:func:`sample_stacked_backward`) call it.
+    order, xy + xz + yz), with one call instead of three.  Autograd differentiates it like any
+    ``grid_sample``; the inference paths call it inside nodes whose gradient is
+    :func:`sample_stacked_backward`.
 
     Args:
         stacked: (3 B, C, R, R).
