@@ -142,7 +142,7 @@ def test_cli_demo_6dof_prints_summary_and_writes_files(models, tmp_path, capsys)
 
 def test_cli_demo_without_samples_skips_the_posterior_figure(models, tmp_path, capsys):
     out = tmp_path / "out"
-    rc = main(["demo", "--scene", "single", "--model", str(models[4]), "--samples", "0", "--noise", "none",
+    rc = main(["demo", "--scene", "single", "--dof", "4", "--model", str(models[4]), "--samples", "0", "--noise", "none",
                "--out", str(out), "--plan-options", json.dumps(FAST)])
     assert rc == 0
     assert "no posterior.png" in capsys.readouterr().out
@@ -159,25 +159,27 @@ def test_cli_demo_rejects_bad_input(models, tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # nothing is written before the model loads
     assert main(["demo", "--model", str(models[4]), "--dof", "6", "--out", str(tmp_path / "o")]) == 2
     assert "--dof 4" in capsys.readouterr().err
-    assert main(["demo", "--model", str(models[4]), "--plan-options", "{bad", "--out", str(tmp_path / "o")]) == 2
+    assert main(["demo", "--model", str(models[4]), "--out", str(tmp_path / "o")]) == 2  # the default --dof is 6
+    assert "--dof 4" in capsys.readouterr().err
+    assert main(["demo", "--dof", "4", "--model", str(models[4]), "--plan-options", "{bad", "--out", str(tmp_path / "o")]) == 2
     assert "--plan-options" in capsys.readouterr().err
-    assert main(["demo", "--model", str(models[4]), "--threads", "0"]) == 2
+    assert main(["demo", "--dof", "4", "--model", str(models[4]), "--threads", "0"]) == 2
     for bad in (["--dof", "5"], ["--scene", "heap"], ["--noise", "kinect"]):
         with pytest.raises(SystemExit):
             main(["demo", *bad])
     with pytest.raises(ValueError, match="n_posterior_samples"):
-        run_demo(model=models[4], out=tmp_path / "o", plan_options={"n_posterior_samples": 3})
+        run_demo(dof=4, model=models[4], out=tmp_path / "o", plan_options={"n_posterior_samples": 3})
 
 
 def test_the_readme_demo_runs_on_the_shipped_model(tmp_path, capsys):
     """``bayesgrasp demo`` as the README's first command runs it (default model and plan settings)."""
     from bayesgrasp.models import DEFAULT_GRASP_SHA256
 
-    if 4 not in DEFAULT_GRASP_SHA256:
-        pytest.skip("this build ships no trained 4-DoF grasp model")
+    if 6 not in DEFAULT_GRASP_SHA256:
+        pytest.skip("this build ships no trained 6-DoF grasp model")
     assert main(["demo", "--out", str(tmp_path / "o"), "--samples", "40"]) == 0
     result = json.loads((tmp_path / "o" / "result.json").read_text())
-    assert result["model"]["sha256"] == DEFAULT_GRASP_SHA256[4]
+    assert result["model"]["sha256"] == DEFAULT_GRASP_SHA256[6] and result["dof"] == 6
     assert result["outcome"] in ("success", "failure") and 0.0 <= result["p_success"] <= 1.0
     for name in ("scene", "posterior"):
         _check_png(tmp_path / "o" / f"{name}.png")
@@ -187,14 +189,14 @@ def test_the_readme_demo_runs_on_the_shipped_model(tmp_path, capsys):
 def test_missing_default_model_is_a_clear_error(tmp_path, capsys):
     from bayesgrasp.models import DEFAULT_GRASP_SHA256, default_grasp_stem
 
-    stem = default_grasp_stem(4)
-    if stem.with_name(stem.name + ".pt").is_file() and 4 in DEFAULT_GRASP_SHA256:
-        pytest.skip("this build ships the trained 4-DoF grasp model")
+    stem = default_grasp_stem(6)
+    if stem.with_name(stem.name + ".pt").is_file() and 6 in DEFAULT_GRASP_SHA256:
+        pytest.skip("this build ships the trained 6-DoF grasp model")
     with pytest.raises(FileNotFoundError, match="--model"):
-        load_model(None, 4)
+        load_model(None, 6)
     assert main(["demo", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "no shipped 4-DoF grasp model" in err and "--model STEM" in err
+    assert "no shipped 6-DoF grasp model" in err and "--model STEM" in err
 
 
 def test_demo_is_listed_in_help(capsys):

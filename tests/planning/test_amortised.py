@@ -219,7 +219,7 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r1", "amortised6_r1", "grasp6_r0"),
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r3", "amortised6_r3", "grasp6_r1"),
                                                        (4, None, "amortised4_default", None)])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
@@ -258,11 +258,12 @@ def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
     assert model_fingerprint(model) != fp
 
 
-def test_the_classifier_models_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation):
-    model = models.load_grasp_model(6, "grasp6_r3")
-    head = models.load_amortised_head("amortised6_r3")
-    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r3"] == "grasp6_r3"
-    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r3"
+def test_the_earlier_defaults_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation):
+    # amortised6_r1 stays shipped with its teacher grasp6_r1 (the 6-DoF default until docs/BENCHMARKS.md 11.13).
+    model = models.load_grasp_model(6, "grasp6_r1")
+    head = models.load_amortised_head("amortised6_r1")
+    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r1"] == "grasp6_r1"
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r1"
     full = plan(held_out_observation, model, generator=5)
     fast = plan(held_out_observation, model, generator=5, amortised=head)
     assert fast.best.log_posterior >= full.best.log_posterior - 1.0

@@ -78,7 +78,8 @@ def test_without_a_calibrator_nothing_changes():
         meta = checkpoint.read_metadata(MODELS / name)
         assert meta["class"] == "GraspModel"
         assert meta["config"]["calibrator"]["kind"] == "isotonic" and meta["config"]["calibrator"]["n_fit"] >= 500
-    # the 6-DoF default also maps the grasps plan() optimised (issue 15, docs/BENCHMARKS.md 11.10):
+    # grasp6_r1 (the 6-DoF default until docs/BENCHMARKS.md 11.13) also maps the grasps plan() optimised
+    # (issue 15, docs/BENCHMARKS.md 11.10):
     # fitted on >= 500 executed MAP grasps, it reports a raw 0.99 well below the general map's number
     meta = checkpoint.read_metadata(MODELS / "grasp6_r1")
     general = calibrator_from_dict(meta["config"]["calibrator"])

@@ -135,7 +135,7 @@ def run_demo(
     *,
     scene: str = "packed",
     seed: int = 0,
-    dof: int = 4,
+    dof: int = 6,
     model: Any | None = None,
     out: str | Path = "demo_out",
     n_samples: int = 200,
@@ -153,7 +153,8 @@ def run_demo(
         scene: ``"packed"``, ``"pile"`` or ``"single"``.
         seed: benchmark seed; the scene is round 0 of its evaluation list
             (:func:`bayesgrasp.benchmark.rounds.scene_seed` ``(seed, 0)``).
-        dof: 4 (top-down, R^3 x S^1) or 6 (R^3 x S^3).
+        dof: 6 (R^3 x S^3, default: the better planner on every benchmark row, docs/BENCHMARKS.md 11.13)
+            or 4 (top-down, R^3 x S^1).
         model: a loaded GraspModel, a checkpoint stem (str / Path), or None
             for the shipped default (:func:`load_model`).
         out: output folder (created).
@@ -404,12 +405,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Build a seeded clutter scene (the benchmark's), render GIGA's side view, plan a grasp by "
         "Bayesian inference with a trained grasp model, execute it in PyBullet and report the outcome and "
         "planning time; writes OUT/scene.png, OUT/posterior.png and OUT/result.json. "
-        "Example: bayesgrasp demo --scene packed --seed 0 --dof 4 --out demo_out",
+        "Example: bayesgrasp demo --scene packed --seed 0 --dof 6 --out demo_out",
     )
     p.add_argument("--scene", choices=SCENES, default="packed", help="scene kind (default packed)")
     p.add_argument("--seed", type=int, default=0, help="benchmark seed: the scene is its round 0 (default 0)")
-    p.add_argument("--dof", type=int, choices=(4, 6), default=4,
-                   help="4 (top-down grasps, default) or 6 (any orientation)")
+    p.add_argument("--dof", type=int, choices=(4, 6), default=6,
+                   help="6 (any orientation, default) or 4 (top-down grasps)")
     p.add_argument("--model", default=None,
                    help="GraspModel checkpoint stem (STEM.pt + STEM.json); default: the shipped model of --dof")
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default demo_out)")

@@ -98,16 +98,17 @@ def load_default_occupancy() -> nn.Module:
     return net.eval()
 
 
-DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r1"}
+DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r3"}
 """Name (stem in :data:`MODELS_DIR`) of the default grasp model per DoF.  The 6-DoF default is
-``grasp6_r1`` (issue 13's round-1 model: standard training objects, the faithful lift test),
-which beat the first 6-DoF model, kept as ``grasp6_r0`` (it was ``grasp6_default``; the
-proposal of the round-1 data and the plan-equivalence test need it), on the same benchmark
-rounds (docs/BENCHMARKS.md section 11.6)."""
+``grasp6_r3`` (issue 13's success classifier on the round-1 and round-2 data, planning with an
+approach prior, ``approach_kappa`` 2), which beat ``grasp6_r1`` on the same 500 packed and 500 pile
+benchmark rounds (docs/BENCHMARKS.md sections 11.12-11.13).  The earlier defaults stay shipped by
+name: ``grasp6_r1`` (the proposal of the round-2 data; the default until 11.13) and ``grasp6_r0``
+(it was ``grasp6_default``; the proposal of the round-1 data and the plan-equivalence test need it)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "aed38e37ae93efff3bcf15760ffe0206783b74835159b1a5e9cb509a785fb106",
+    6: "0bc674237c7109799de690907a0eaed4425fd8350a1ec99a0bb13776fdc84902",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
@@ -123,13 +124,12 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # isotonic calibrator (``benchmarks/bench_scene6_calibration.py --save-model``; the same weights).
     "scene6_default": "07e55df59024d9331f04fb4da2521b1d775730d3cd0f6d02b33622268e8bc67e",
     # Issue 13's round-1 6-DoF model (standard objects, the faithful lift test, isotonic calibrator):
-    # the 6-DoF default.
-    "grasp6_r1": DEFAULT_GRASP_CHECKSUM[6],
+    # the 6-DoF default until docs/BENCHMARKS.md 11.13, and the proposal of the round-2 data.
+    "grasp6_r1": "aed38e37ae93efff3bcf15760ffe0206783b74835159b1a5e9cb509a785fb106",
     "unet_segmenter": "9be6b2ef5b3c372c12400b770b88e97bf4c68019042cb0bed9fddbc564a9e8ea",
     # Issue 13's classifier round (``--formulation classifier``, round-1 + round-2 data) with the approach
-    # prior it plans with (``approach_kappa`` 2) and its optimum calibrator: ``--model grasp6_r3``. Not yet the
-    # default (the amortised head and the default's calibration measurements are grasp6_r1's).
-    "grasp6_r3": "0bc674237c7109799de690907a0eaed4425fd8350a1ec99a0bb13776fdc84902",
+    # prior it plans with (``approach_kappa`` 2) and its optimum calibrator: the 6-DoF default.
+    "grasp6_r3": DEFAULT_GRASP_CHECKSUM[6],
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
@@ -186,9 +186,9 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
     4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
-    6: "5d22dd90211f811be5048dc70ccf9d21795a5ae455dd248fb4eba8519e4e4ab5",
+    6: "f85d29952eb51ca498477283acd5cba171d3f583e7cb07d723d154f4159df1fb",
 }
-"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r1.pt``) (the trained GraspModel: occupancy
+"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r3.pt``) (the trained GraspModel: occupancy
 network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
 
 
