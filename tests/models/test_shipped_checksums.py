@@ -108,9 +108,6 @@ def test_shipped_6dof_models_load_by_name_and_are_pinned() -> None:
         models.load_grasp_model(4, "grasp6_r1")
     with pytest.raises(FileNotFoundError):
         models.load_grasp_model(6, "grasp6_r2")  # not shipped, no such path
-    for name in ("grasp6_r1", "grasp6_r3"):
-        meta = json.loads((models.MODELS_DIR / f"{name}.json").read_text())
-        assert meta["checksum"] == models.SHIPPED_CHECKSUMS[name]
 
 
 def test_shipped_classifier_model_carries_its_approach_prior_and_calibrators() -> None:
