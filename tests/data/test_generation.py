@@ -339,3 +339,25 @@ def test_finger_force_range_is_drawn_per_scene_and_recorded(monkeypatch) -> None
     assert all(c is lift.FAST_LIFT for _, c in seen)
     again = generate_scene_data(cfg, 3, 0)
     assert float(again.arrays["finger_force"]) == forces[0]
+
+
+def test_proposal_views_render_a_privileged_six_view_context_and_keep_the_observation(tiny_cfg) -> None:
+    """``point_cloud.proposal_views``: the proposal's cloud comes from the six noise-free views
+    (``proposal_n_points`` points, both sides of the blocks), the stored observation stays the side view's."""
+    cfg = load_config(TINY, {"depth_noise": "dex", "point_cloud": {"proposal_views": "benchmark",
+                                                                  "proposal_n_points": 300}})
+    six = generate_shard(cfg, (3, 4), 4).arrays
+    side = generate_shard(load_config(TINY, {"depth_noise": "dex"}), (3, 4), 4).arrays
+    assert six["depth"].shape == side["depth"].shape and six["depth"].shape[1] == 1  # still one view observed
+    np.testing.assert_array_equal(six["depth"], side["depth"])
+    np.testing.assert_array_equal(six["points"], side["points"])
+    assert six["proposal_points"].shape == (1, 300, 3) and side["proposal_points"].shape == (1, 128, 3)
+    # Normals of the six views face every way; the side camera sees only the faces turned towards it.
+    def spread(n):
+        n = n[0][np.linalg.norm(n[0], axis=1) > 0.5]
+        return np.linalg.norm(n.mean(axis=0))
+    assert spread(six["proposal_normals"]) < spread(side["proposal_normals"])
+    with pytest.raises(ValueError, match="proposal_views must be"):
+        load_config(TINY, {"point_cloud": {"proposal_views": "six"}})
+    with pytest.raises(ValueError, match="proposal_n_points must be"):
+        load_config(TINY, {"point_cloud": {"proposal_n_points": 0}})

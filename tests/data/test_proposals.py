@@ -224,3 +224,78 @@ def test_builders_extend_the_spec_types_and_reach_mixture_components() -> None:
     for kind in ("occupancy_prior", "posterior"):
         with pytest.raises(ValueError, match="PROPOSAL_BUILDERS"):
             build_proposal({"type": "mixture", "components": [{"type": kind, "dof": 6}]})
+
+
+def _box_context(seed: int = 0) -> ProposalContext:
+    """A 4 x 6 x 7 cm box seen from all sides: two faces along x, two along y, the top."""
+    g = torch.Generator().manual_seed(seed)
+    parts = []
+    for axis, half in ((0, 0.02), (1, 0.03)):
+        for s in (-1.0, 1.0):
+            p = torch.rand(600, 3, generator=g, dtype=torch.float64) * torch.tensor([0.04, 0.06, 0.07]) \
+                + torch.tensor([0.13, 0.12, 0.05])
+            p[:, axis] = (0.15, 0.15)[axis] + s * half
+            n = torch.zeros(600, 3, dtype=torch.float64)
+            n[:, axis] = s
+            parts.append((p, n))
+    top = torch.rand(400, 3, generator=g, dtype=torch.float64) * torch.tensor([0.04, 0.06, 0.0]) \
+        + torch.tensor([0.13, 0.12, 0.12])
+    parts.append((top, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64).expand(400, 3)))
+    return ProposalContext(torch.cat([p for p, _ in parts]), torch.cat([n for _, n in parts]))
+
+
+def test_antipodal_density_matches_its_sampler(mass_in_box) -> None:
+    from bayesgrasp.data.proposals import AntipodalProposal
+
+    prop = AntipodalProposal(sigma=0.02, kappa=2.0, n_samples=60)
+    ctx = _box_context()
+    assert prop.anchors(ctx) is not None
+    lo = torch.tensor([0.08, 0.08, 0.06], dtype=torch.float64)
+    hi = torch.tensor([0.22, 0.22, 0.20], dtype=torch.float64)
+    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=6)
+    assert 0.5 < p_box < 0.999
+    assert abs(est - p_box) < 4 * se, (est, p_box)
+
+
+def test_antipodal_grasps_close_across_the_box_and_both_quaternions_share_a_density() -> None:
+    from bayesgrasp.data.proposals import AntipodalProposal
+    from bayesgrasp.perception.antipodal import antipodal_poses
+
+    prop = AntipodalProposal(n_samples=80)
+    ctx = _box_context()
+    X, Q = prop.anchors(ctx)
+    ref = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=0, n_samples=80)
+    assert X.shape == (len(ref), 3) and len(ref) > 10
+    torch.testing.assert_close(X, torch.as_tensor(ref.position))
+    b = prop.sample(2000, 4, ctx)
+    # Every draw lies near one of the heuristic's poses (5 mm kernel), closing along x or y,
+    # the box's two spans that fit the 8 cm opening.
+    d = torch.cdist(b.position, X).min(dim=1).values
+    assert float(torch.quantile(d, 0.99)) < 0.025
+    closing = quat_xyzw_to_matrix(b.quat_xyzw)[..., :, 1]
+    assert float(closing[:, :2].norm(dim=-1).median()) > 0.95
+    h = b.h[:100]
+    torch.testing.assert_close(prop.log_prob(h, ctx), prop.log_prob(torch.cat([h[:, :3], -h[:, 3:]], -1), ctx))
+    torch.testing.assert_close(b.log_q, prop.log_prob(b.h, ctx))
+
+
+def test_antipodal_falls_back_to_the_surface_proposal_and_checks_its_arguments() -> None:
+    import pickle
+
+    from bayesgrasp.data.proposals import AntipodalProposal
+
+    flat = ProposalContext(torch.tensor([[0.15 + 0.001 * i, 0.15, 0.1] for i in range(20)], dtype=torch.float64),
+                           torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64).expand(20, 3))
+    prop = build_proposal({"type": "antipodal", "name": "ap"})
+    assert isinstance(prop, AntipodalProposal) and prop.name == "ap"
+    assert prop.anchors(flat) is None  # one face: no pair
+    b = prop.sample(50, 1, flat)
+    torch.testing.assert_close(b.log_q, SurfaceNormalProposal().log_prob(b.h, flat))
+    prop.anchors(_box_context())
+    clone = pickle.loads(pickle.dumps(prop))
+    assert clone._cache is None and clone.kappa == prop.kappa
+    for bad in ({"sigma": 0.0}, {"kappa": -1.0}, {"n_samples": 0}, {"search_seed": -1}, {"kappa": True}):
+        with pytest.raises(ValueError):
+            AntipodalProposal(**bad)
+    with pytest.raises(ValueError, match="needs a ProposalContext"):
+        prop.sample(3, 0)

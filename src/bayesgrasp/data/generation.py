@@ -23,7 +23,10 @@ Per scene (``seed``):
    deeper than its radius);
 3. draw ``grasps_per_scene`` grasps from the proposal (stream 4; surface
    proposals draw from the cloud of the noise-free render, stored as
-   ``proposal_points``/``proposal_normals``), and label
+   ``proposal_points``/``proposal_normals``; ``point_cloud.proposal_views``
+   ``"benchmark"`` renders that cloud from the six benchmark views instead,
+   ``proposal_n_points`` points, while the observation keeps the configured
+   views), and label
    each with :func:`~bayesgrasp.sim.lift.lift_test` (which restores the world
    after every trial), recording position, quat_xyzw (+ angle for 4-DoF),
    label, width, reason code, ``log_q`` and the name of the proposal (of the
@@ -231,6 +234,11 @@ def validate_config(cfg: Mapping[str, Any], *, builders: Mapping[str, ProposalBu
     pc = cfg["point_cloud"]
     if pc is not None and int(pc.get("n_points", 0)) < 1:
         raise ValueError(f"config point_cloud.n_points must be >= 1, got {pc.get('n_points')!r}")
+    if pc is not None and pc.get("proposal_views") not in (None, "side", "benchmark"):
+        raise ValueError(f"config point_cloud.proposal_views must be null (the proposal sees the configured "
+                         f"views, noise-free), 'side' or 'benchmark' (the six views), got {pc.get('proposal_views')!r}")
+    if pc is not None and int(pc.get("proposal_n_points", 1)) < 1:
+        raise ValueError(f"config point_cloud.proposal_n_points must be >= 1, got {pc.get('proposal_n_points')!r}")
     if pc is not None and pc.get("table", "estimate") not in ("estimate", "known"):
         raise ValueError(f"config point_cloud.table must be 'estimate' (fit each view's table and correct its "
                          f"depth scale, as the planner does) or 'known', got {pc.get('table')!r}")
@@ -282,6 +290,13 @@ def _views(cfg: Mapping[str, Any], seed: int) -> list[np.ndarray]:
     if views == "benchmark":
         return list(benchmark_views())
     return list(random_views(derive_seed(seed, _STREAM_VIEWS), int(views["random"])))
+
+
+def _proposal_views(name: str) -> list[np.ndarray]:
+    """The noise-free views a proposal's context is rendered from (``point_cloud.proposal_views``)."""
+    from bayesgrasp.sim.camera import benchmark_views, side_view
+
+    return [side_view()] if name == "side" else list(benchmark_views())
 
 
 def _is_force(v: Any) -> bool:
@@ -495,7 +510,18 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
             # The proposal may use privileged, noise-free geometry: any q with a recorded
             # density and q > 0 on the prior's support gives valid importance weights, and
             # dex noise shifts a whole image by ~3 % (~2 cm), off the surfaces it aims at.
-            if clean is depths and "points" in arrays:
+            pview = cfg["point_cloud"].get("proposal_views")
+            if pview is not None:
+                # Privileged views for the proposal alone (e.g. the six benchmark views, noise-free,
+                # so an antipodal search sees both sides of the objects); the stored observation
+                # stays what the configured views saw.
+                Tp = np.stack(_proposal_views(pview)).astype(np.float64)
+                clean_p = np.stack([render(world, K, T).depth for T in Tp]).astype(np.float32)
+                pc_p = {**cfg, "point_cloud": {**cfg["point_cloud"],
+                                               "n_points": int(cfg["point_cloud"].get("proposal_n_points",
+                                                                                      cfg["point_cloud"]["n_points"]))}}
+                Pc, Nc = _point_cloud(pc_p, clean_p, K.K, Tp, seed)
+            elif clean is depths and "points" in arrays:
                 Pc, Nc = arrays["points"], arrays["normals"]
             else:
                 Pc, Nc = _point_cloud(cfg, clean, K.K, Ts, seed)

@@ -70,6 +70,7 @@ from bayesgrasp.rng import SeedLike, torch_generator
 __all__ = [
     "LOG_SO3_TO_S3",
     "DATA_PROPOSAL_TYPES",
+    "AntipodalProposal",
     "GraspBatch",
     "MixtureProposal",
     "PosteriorProposal",
@@ -405,6 +406,115 @@ class SurfaceNormalProposal(Proposal):
         return torch.cat(out)
 
 
+class AntipodalProposal(Proposal):
+    """Kernels around the antipodal grasps of the context's cloud, with an exact density.
+
+    The antipodal search (:func:`~bayesgrasp.perception.antipodal.antipodal_poses`) runs
+    once per context on its points and normals (in generation: the noise-free render,
+    privileged information; with ``point_cloud.proposal_views = "benchmark"`` the six
+    views, so pairs across both sides of an object are found), seeded by
+    ``search_seed`` so the density is a deterministic function of the scene.  Its K
+    poses ``(x_k, q_k)`` define
+
+        q(h) = (1 / K) sum_k N_3(x; x_k, sigma^2 I) (PS(q; q_k, kappa) + PS(q; -q_k, kappa)) / 2,
+
+    a power-spherical kernel on S^3 (symmetric in the quaternion's sign, so both
+    quaternions of a rotation get the same density).  Near-copies of the heuristic's
+    grasps give the lift test successes where the heuristic is right and close misses
+    around them where it is not (``sigma`` 5 mm, ``kappa`` 800: about 10 degrees RMS
+    of rotation).  A context where the search finds nothing falls back to
+    :class:`SurfaceNormalProposal` (its defaults), so ``q`` is always defined; ``q > 0``
+    everywhere on R^3 x S^3.
+
+    Args:
+        sigma: position kernel std (m).
+        kappa: power-spherical concentration on S^3.
+        n_samples: contact points the search samples.
+        max_points: the search's cloud is subsampled to this many points.
+        search_seed: the search's seed.
+        name: recorded in every row it proposes.
+    """
+
+    needs_context = True
+
+    def __init__(self, *, sigma: float = 0.005, kappa: float = 800.0, n_samples: int = 300,
+                 max_points: int = 12000, search_seed: int = 0, name: str = "antipodal") -> None:
+        for k, v in (("sigma", sigma), ("kappa", kappa)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be finite and > 0, got {v!r}")
+        for k, v in (("n_samples", n_samples), ("max_points", max_points)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
+        if isinstance(search_seed, bool) or not isinstance(search_seed, int) or search_seed < 0:
+            raise ValueError(f"search_seed must be an integer >= 0, got {search_seed!r}")
+        self.sigma, self.kappa = float(sigma), float(kappa)
+        self.n_samples, self.max_points, self.search_seed = n_samples, max_points, search_seed
+        self.name = name
+        self._fallback = SurfaceNormalProposal(name=name)
+        self._cache: tuple[ProposalContext, tuple[torch.Tensor, torch.Tensor] | None] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_cache"] = None
+        return state
+
+    def anchors(self, context: ProposalContext | None) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The search's poses: positions (K, 3) and unit quat_xyzw (K, 4) float64; None when it finds none."""
+        from bayesgrasp.perception.antipodal import antipodal_poses
+
+        ctx = self._context(context)
+        # Keyed by the context object itself, held (as the occupancy proposals' caches).
+        if self._cache is not None and self._cache[0] is ctx:
+            return self._cache[1]
+        poses = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=self.search_seed,
+                                n_samples=self.n_samples, max_points=self.max_points)
+        out = None
+        if len(poses):
+            q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
+            out = (torch.as_tensor(poses.position, dtype=torch.float64), q / q.norm(dim=-1, keepdim=True))
+        self._cache = (ctx, out)
+        return out
+
+    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
+        n = check_count(n)
+        anchors = self.anchors(context)
+        if anchors is None:
+            return self._fallback.sample(n, generator, context)
+        g = torch_generator(generator)
+        X, Q = anchors
+        k = torch.randint(X.shape[0], (n,), generator=g)
+        x = X[k] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        if n:
+            q = PowerSpherical(Q[k], torch.full((n,), self.kappa, dtype=torch.float64)).sample((), generator=g)
+            q = q / q.norm(dim=-1, keepdim=True)
+        else:
+            q = torch.zeros(0, 4, dtype=torch.float64)
+        h = torch.cat([x, q], dim=-1)
+        return GraspBatch(x, q, None, self.log_prob(h, context))
+
+    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
+        h = self._check_h(h)
+        anchors = self.anchors(context)
+        if anchors is None:
+            return self._fallback.log_prob(h, context)
+        X, Q = anchors
+        x, q = h[:, :3], h[:, 3:] / h[:, 3:].norm(dim=-1, keepdim=True)
+        kappa = torch.tensor(self.kappa, dtype=torch.float64)
+        log_c = power_spherical_log_normalizer(kappa, 4)
+        s = self.sigma
+        out = []
+        for a in range(0, h.shape[0], 512):
+            d2 = ((x[a:a + 512, None, :] - X[None, :, :]) ** 2).sum(-1)  # (c, K)
+            log_pos = -d2 / (2 * s * s) - 1.5 * math.log(2 * math.pi * s * s)
+            dot = (q[a:a + 512] @ Q.T).clamp(-1.0, 1.0)  # (c, K)
+            # Both signs: (1 + dot)^kappa + (1 - dot)^kappa, halved.
+            log_rot = torch.logaddexp(kappa * torch.log1p(dot), kappa * torch.log1p(-dot)) - math.log(2.0) - log_c
+            out.append(torch.logsumexp(log_pos + log_rot, dim=-1) - math.log(X.shape[0]))
+        if not out:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.cat(out)
+
+
 class MixtureProposal(Proposal):
     """``q(h) = sum_k w_k q_k(h)``: counts per component drawn multinomially, rows shuffled.
 
@@ -574,7 +684,7 @@ def top_down_angle(quat_xyzw: torch.Tensor) -> torch.Tensor:
 
 
 #: Proposal types :func:`build_proposal` builds by itself.
-DATA_PROPOSAL_TYPES = ("uniform", "top_down", "surface", "top_down_surface", "mixture")
+DATA_PROPOSAL_TYPES = ("uniform", "top_down", "surface", "antipodal", "top_down_surface", "mixture")
 
 
 class ProposalBuilder(Protocol):
@@ -589,6 +699,7 @@ def build_proposal(spec: Mapping[str, Any], builders: Mapping[str, ProposalBuild
     ``{"type": "uniform", "low": [..], "high": [..]}``,
     ``{"type": "top_down", "low", "high"}``,
     ``{"type": "surface", "kappa", "sigma", "standoff_min", "standoff_max", "max_points"}``,
+    ``{"type": "antipodal", "sigma", "kappa", "n_samples", "max_points", "search_seed"}`` (6-DoF),
     ``{"type": "top_down_surface", "sigma", "standoff_min", "standoff_max", "min_normal_z"}`` (4-DoF),
     ``{"type": "mixture", "components": [spec, ...], "weights": [..]}``; any spec may add ``"name"``.
 
@@ -615,6 +726,9 @@ def build_proposal(spec: Mapping[str, Any], builders: Mapping[str, ProposalBuild
         out = TopDownProposal(spec.pop("low", DEFAULT_LOW), spec.pop("high", DEFAULT_HIGH), **kw)
     elif kind == "surface":
         out = SurfaceNormalProposal(**spec, **kw)
+        spec = {}
+    elif kind == "antipodal":
+        out = AntipodalProposal(**spec, **kw)
         spec = {}
     elif kind == "top_down_surface":
         out = TopDownSurfaceProposal(**spec, **kw)
