@@ -361,3 +361,27 @@ def test_proposal_views_render_a_privileged_six_view_context_and_keep_the_observ
         load_config(TINY, {"point_cloud": {"proposal_views": "six"}})
     with pytest.raises(ValueError, match="proposal_n_points must be"):
         load_config(TINY, {"point_cloud": {"proposal_n_points": 0}})
+
+
+def test_a_seed_with_nothing_placed_is_left_out_of_its_shard_and_counted(monkeypatch, tiny_cfg, tmp_path) -> None:
+    """Seed 600031 of the standard packed training set places nothing; such a seed once ended a whole run."""
+    import bayesgrasp.data.generation as gen
+    from bayesgrasp.data.dataset import GraspDataset
+    from bayesgrasp.data.parallel import run_generation
+    from bayesgrasp.sim.scenes import EmptySceneError
+
+    real = gen.generate_scene_data
+
+    def sometimes_empty(cfg, seed, *args, **kwargs):
+        if seed in (4, 8, 9):
+            raise EmptySceneError(f"packed scene seed {seed}: none of the objects could be placed")
+        return real(cfg, seed, *args, **kwargs)
+
+    monkeypatch.setattr(gen, "generate_scene_data", sometimes_empty)
+    summary = run_generation(tiny_cfg, tmp_path / "ds", n_scenes=6, grasps_per_scene=3, shard_size=3,
+                             seed_offset=3)
+    ds = GraspDataset(tmp_path / "ds")
+    assert ds.scene_seeds.tolist() == [3, 5, 6, 7] and summary.scenes == 4
+    assert len(ds.grasp_arrays["label"]) == 4 * 3
+    with pytest.raises(EmptySceneError, match="no scene of seeds 8..9"):
+        gen.generate_shard(tiny_cfg, (8, 10), 2)

@@ -617,6 +617,9 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
                    progress: Callable[[int, int], None] | None = None) -> ShardResult:
     """Generate scenes ``seeds[0] .. seeds[1] - 1`` into one shard's arrays (not written).
 
+    A seed where no object could be placed (:class:`~bayesgrasp.sim.scenes.EmptySceneError`)
+    is left out and counted (``counts["skipped_scenes"]``); a range where none could be raises it.
+
     Args:
         cfg: a configuration (see :func:`load_config`).
         seeds: ``(first, stop)`` seed range, ``0 <= first < stop``.
@@ -630,13 +633,24 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
         raise ValueError(f"seeds must be (first, stop) with 0 <= first < stop, got {seeds!r}")
     from bayesgrasp.sim import get_object_set
 
+    from bayesgrasp.sim.scenes import EmptySceneError
+
     objects = get_object_set(cfg["scene"]["objects"])
     prop = build_proposal(cfg["proposal"]) if proposal is None else check_proposal(cfg, proposal)
     scenes: list[SceneData] = []
+    skipped: list[str] = []
     for s in range(first, stop):
-        scenes.append(generate_scene_data(cfg, s, grasps_per_scene, prop, objects))
+        try:
+            scenes.append(generate_scene_data(cfg, s, grasps_per_scene, prop, objects))
+        except EmptySceneError as err:
+            # A seed whose objects all fell off or overlapped has no scene: it is left out of the
+            # shard (its scene_seed says which seeds are there) and counted, as the benchmark's
+            # rounds record "nothing_placed"; one such seed no longer ends a whole run.
+            skipped.append(str(err))
         if progress is not None:
-            progress(len(scenes), sum(len(x.grasps["label"]) for x in scenes))
+            progress(len(scenes) + len(skipped), sum(len(x.grasps["label"]) for x in scenes))
+    if not scenes:
+        raise EmptySceneError(f"no scene of seeds {first}..{stop - 1} could be placed: " + " | ".join(skipped))
     arrays: dict[str, np.ndarray] = {
         "scene_seed": np.asarray([x.seed for x in scenes], np.int64),
         "scene_json": np.asarray([x.scene_json for x in scenes], dtype=object),
@@ -650,7 +664,7 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
     for k in scenes[0].grasps:
         arrays[k] = np.concatenate([x.grasps[k] for x in scenes])
     reasons = reason_names()
-    counts = {"scenes": len(scenes), "grasps": int(len(arrays["label"])),
+    counts = {"scenes": len(scenes), "skipped_scenes": len(skipped), "grasps": int(len(arrays["label"])),
               "positives": int(arrays["label"].sum()), "physics_steps": int(sum(x.n_steps for x in scenes))}
     for i, r in enumerate(reasons):
         counts[f"reason_{r}"] = int((arrays["reason"] == i).sum())
