@@ -38,6 +38,7 @@ X = torch.randn(2, generator=_gen(1), dtype=torch.float64)
         ("mean_ratio", math.log(2.0)),  # r = (1 + 3) / 2
         ("mean_log", 0.5 * math.log(3.0)),  # sqrt(1 * 3)
         ("mean_prob", math.log(0.6125 / 0.3875)),  # d = (0.5 + 0.75) / 2 ... see below
+        ("min", 0.0),  # the pessimistic member
     ],
 )
 def test_hand_set_members(combine: str, expected: float) -> None:
@@ -60,18 +61,20 @@ def test_rules_match_their_definitions_on_varying_members() -> None:
         "mean_ratio": r.mean(0).log(),
         "mean_log": per.mean(0),
         "mean_prob": torch.log(d.mean(0) / (1 - d.mean(0))),
+        "min": per.min(0).values,
     }
     for combine, value in expected.items():
         ens = RatioEnsemble(members, combine=combine)
         torch.testing.assert_close(ens(THETA, X), value)
         torch.testing.assert_close(ens.member_log_r(THETA, X), per)
-    # Ordering: arithmetic mean of ratios >= geometric mean (Jensen).
+    # Ordering: arithmetic mean of ratios >= geometric mean (Jensen) >= the smallest member.
     assert bool((expected["mean_ratio"] >= expected["mean_log"] - 1e-12).all())
+    assert bool((expected["mean_log"] >= expected["min"] - 1e-12).all())
 
 
 def test_single_member_ensemble_equals_member() -> None:
     m = RatioEstimator(3, 2, hidden=(8,), seed=5).double()
-    for combine in ("mean_ratio", "mean_log", "mean_prob"):
+    for combine in ("mean_ratio", "mean_log", "mean_prob", "min"):
         torch.testing.assert_close(RatioEnsemble([m], combine)(THETA, X), m(THETA, X))
 
 
@@ -139,7 +142,7 @@ def test_losses_accept_an_ensemble_of_plain_members() -> None:
 def test_every_rule_is_a_mean_between_the_members(vals: list[float]) -> None:
     log_r = torch.tensor(vals, dtype=torch.float64)[:, None]
     lo, hi = log_r.min().item(), log_r.max().item()
-    for combine in ("mean_ratio", "mean_log", "mean_prob"):
+    for combine in ("mean_ratio", "mean_log", "mean_prob", "min"):
         out = combine_log_ratios(log_r, combine).item()
         assert lo - 1e-9 <= out <= hi + 1e-9, (combine, vals, out)
 

@@ -130,6 +130,10 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # Issue 13's classifier round (``--formulation classifier``, round-1 + round-2 data) with the approach
     # prior it plans with (``approach_kappa`` 2) and its optimum calibrator: the 6-DoF default.
     "grasp6_r3": DEFAULT_GRASP_CHECKSUM[6],
+    # Issue 13's round 5: the classifier on rounds 1 + 2 + 4 + 5 (5: antipodal proposals on the six clean views),
+    # planning with the pessimistic ensemble (``combine="min"``), ``approach_kappa`` 2 and its optimum
+    # calibrator: ``--model grasp6_r5`` (docs/BENCHMARKS.md 11.15). Shipped by name, not the default.
+    "grasp6_r5": "5e49e87158e986a3bd56492e99ff43de0ecf2efb8cb0501705d2ad4b4529e510",
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",

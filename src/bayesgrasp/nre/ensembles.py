@@ -9,6 +9,9 @@ Combination rules for K members with outputs ``l_k = log r_k``:
 - ``"mean_prob"``: average the classifier probabilities ``d_k = sigmoid(l_k)``,
   then return ``logit(mean_k d_k)``, computed as
   ``logsumexp_k log sigmoid(l_k) - logsumexp_k log sigmoid(-l_k)``.
+- ``"min"``: ``min_k l_k``, the most pessimistic member: an optimiser of the
+  combined ratio can only climb where every member agrees, so it cannot ride one
+  member's error (the optimiser's curse; docs/BENCHMARKS.md 11.15).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from bayesgrasp.models.checkpoint import (
     register_checkpointable,
 )
 
-COMBINES = ("mean_ratio", "mean_log", "mean_prob")
+COMBINES = ("mean_ratio", "mean_log", "mean_prob", "min")
 MEMBER_OUTPUTS = ("log_ratio", "logit")
 
 
@@ -44,6 +47,8 @@ def combine_log_ratios(log_r: torch.Tensor, combine: str) -> torch.Tensor:
         return log_r.mean(dim=0)
     if combine == "mean_prob":
         return torch.logsumexp(F.logsigmoid(log_r), dim=0) - torch.logsumexp(F.logsigmoid(-log_r), dim=0)
+    if combine == "min":
+        return log_r.amin(dim=0)
     raise ValueError(f"combine must be one of {COMBINES}, got {combine!r}")
 
 
