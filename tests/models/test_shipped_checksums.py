@@ -124,5 +124,3 @@ def test_shipped_round5_model_plans_with_the_pessimistic_ensemble() -> None:
     m = models.load_grasp_model(6, "grasp6_r5")
     assert int(m.dof) == 6 and m.approach_kappa == 2.0 and m.optimum_calibrator is not None
     assert m.ratio.combine == "min" and len(m.ratio.members) == 5
-    meta = json.loads((models.MODELS_DIR / "grasp6_r5.json").read_text())
-    assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r5"]

@@ -292,13 +292,6 @@ def _views(cfg: Mapping[str, Any], seed: int) -> list[np.ndarray]:
     return list(random_views(derive_seed(seed, _STREAM_VIEWS), int(views["random"])))
 
 
-def _proposal_views(name: str) -> list[np.ndarray]:
-    """The noise-free views a proposal's context is rendered from (``point_cloud.proposal_views``)."""
-    from bayesgrasp.sim.camera import benchmark_views, side_view
-
-    return [side_view()] if name == "side" else list(benchmark_views())
-
-
 def _is_force(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
@@ -424,7 +417,8 @@ class SceneData:
 
 
 def _point_cloud(cfg: Mapping[str, Any], depths: np.ndarray, K: np.ndarray, Ts: np.ndarray,
-                 seed: int) -> tuple[np.ndarray, np.ndarray]:
+                 seed: int, n_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(n_points, 3) points and normals of the views (``n_points`` None: ``point_cloud.n_points``)."""
     from bayesgrasp.perception import estimate_normals, voxel_downsample
     from bayesgrasp.perception.pointcloud import resample_points
     from bayesgrasp.perception.table import table_points
@@ -444,7 +438,7 @@ def _point_cloud(cfg: Mapping[str, Any], depths: np.ndarray, K: np.ndarray, Ts: 
         n = estimate_normals(p, camera_position=T[:3, 3], k=int(pc.get("normals_k", 16)))
         pts_all.append(p.astype(np.float64))
         nrm_all.append(n)
-    n_points = int(pc["n_points"])
+    n_points = int(pc["n_points"] if n_points is None else n_points)
     if not pts_all:
         return np.zeros((n_points, 3), np.float32), np.zeros((n_points, 3), np.float32)
     P, N = np.concatenate(pts_all), np.concatenate(nrm_all)
@@ -515,12 +509,10 @@ def generate_scene_data(cfg: Mapping[str, Any], seed: int, grasps_per_scene: int
                 # Privileged views for the proposal alone (e.g. the six benchmark views, noise-free,
                 # so an antipodal search sees both sides of the objects); the stored observation
                 # stays what the configured views saw.
-                Tp = np.stack(_proposal_views(pview)).astype(np.float64)
+                Tp = np.stack(_views({"views": pview}, seed)).astype(np.float64)
                 clean_p = np.stack([render(world, K, T).depth for T in Tp]).astype(np.float32)
-                pc_p = {**cfg, "point_cloud": {**cfg["point_cloud"],
-                                               "n_points": int(cfg["point_cloud"].get("proposal_n_points",
-                                                                                      cfg["point_cloud"]["n_points"]))}}
-                Pc, Nc = _point_cloud(pc_p, clean_p, K.K, Tp, seed)
+                Pc, Nc = _point_cloud(cfg, clean_p, K.K, Tp, seed,
+                                      cfg["point_cloud"].get("proposal_n_points", cfg["point_cloud"]["n_points"]))
             elif clean is depths and "points" in arrays:
                 Pc, Nc = arrays["points"], arrays["normals"]
             else:
@@ -632,7 +624,6 @@ def generate_shard(cfg: Mapping[str, Any], seeds: tuple[int, int], grasps_per_sc
     if not 0 <= first < stop:
         raise ValueError(f"seeds must be (first, stop) with 0 <= first < stop, got {seeds!r}")
     from bayesgrasp.sim import get_object_set
-
     from bayesgrasp.sim.scenes import EmptySceneError
 
     objects = get_object_set(cfg["scene"]["objects"])
