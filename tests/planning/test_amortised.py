@@ -219,7 +219,7 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r3", "amortised6_r3", "grasp6_r1"),
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r5", "amortised6_r5", "grasp6_r3"),
                                                        (4, None, "amortised4_default", None)])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
@@ -258,12 +258,14 @@ def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
     assert model_fingerprint(model) != fp
 
 
-def test_the_earlier_defaults_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation):
-    # amortised6_r1 stays shipped with its teacher grasp6_r1 (the 6-DoF default until docs/BENCHMARKS.md 11.13).
-    model = models.load_grasp_model(6, "grasp6_r1")
-    head = models.load_amortised_head("amortised6_r1")
-    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r1"] == "grasp6_r1"
-    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r1"
+@pytest.mark.parametrize("teacher, name", [("grasp6_r1", "amortised6_r1"), ("grasp6_r3", "amortised6_r3")])
+def test_the_earlier_defaults_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation, teacher, name):
+    # The heads of the earlier 6-DoF defaults stay shipped with their teachers (grasp6_r1 until
+    # docs/BENCHMARKS.md 11.13, grasp6_r3 until 11.16).
+    model = models.load_grasp_model(6, teacher)
+    head = models.load_amortised_head(name)
+    assert models.SHIPPED_AMORTISED_HEADS[name] == teacher
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / name
     full = plan(held_out_observation, model, generator=5)
     fast = plan(held_out_observation, model, generator=5, amortised=head)
     assert fast.best.log_posterior >= full.best.log_posterior - 1.0
