@@ -110,7 +110,7 @@ plan-equivalence test need it)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "5e49e87158e986a3bd56492e99ff43de0ecf2efb8cb0501705d2ad4b4529e510",
+    6: "90103582e5cffd1e97cf3d3517d08ddc462ae7ce7404691c8fa5db3018ea0d57",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
