@@ -105,6 +105,7 @@ def test_shipped_6dof_models_load_by_name_and_are_pinned() -> None:
     assert same(default, m) and not any(same(earlier, m) for earlier in (r0, r1, r3))
     assert same(models.load_default_grasp_model(6), m)
     assert default.approach_kappa == 2.0 and default.ratio.combine == "min" and r1.approach_kappa == 0.0
+    assert len(m.ratio.members) == 5 and m.optimum_calibrator is not None
     assert r3.ratio.combine == "mean_ratio"
     with pytest.raises(ValueError, match="6-DoF grasp model, 4-DoF needed"):
         models.load_grasp_model(4, "grasp6_r1")
@@ -120,9 +121,3 @@ def test_shipped_classifier_model_carries_its_approach_prior_and_calibrators() -
     meta = json.loads((models.MODELS_DIR / "grasp6_r3.json").read_text())
     assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r3"]
     assert meta["config"]["approach_kappa"] == 2.0
-
-
-def test_shipped_round5_model_plans_with_the_pessimistic_ensemble() -> None:
-    m = models.load_grasp_model(6, "grasp6_r5")
-    assert int(m.dof) == 6 and m.approach_kappa == 2.0 and m.optimum_calibrator is not None
-    assert m.ratio.combine == "min" and len(m.ratio.members) == 5
