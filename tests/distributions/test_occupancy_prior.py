@@ -123,9 +123,15 @@ def test_envelope_violation_raises_the_bound_and_restarts():
     assert res.n_violations > 0
     z = res.samples[:, 2]
     assert float(((z - 0.1565).abs() < 0.004).double().mean()) > 0.95
+    assert not res.fell_back
     with pytest.raises(RuntimeError, match="exceeded the envelope"):
-        prior.sample_envelope(1500, generator=5, floor=0.01, max_restarts=0)
-    for bad in ({"grid": 0}, {"margin": 0.5}, {"floor": 0.0}):
+        prior.sample_envelope(1500, generator=5, floor=0.01, max_restarts=0, on_exhausted="raise")
+    # By default a run out of restarts finishes as plain rejection from the box: the same law.
+    fb = prior.sample_envelope(1500, generator=5, floor=0.01, max_restarts=0)
+    assert fb.fell_back and fb.n_violations > 0 and fb.samples.shape == (1500, 3)
+    assert float(((fb.samples[:, 2] - 0.1565).abs() < 0.004).double().mean()) > 0.95
+    assert abs(fb.z_estimate - res.z_estimate) < 0.1 * res.z_estimate
+    for bad in ({"grid": 0}, {"margin": 0.5}, {"floor": 0.0}, {"on_exhausted": "ignore"}):
         with pytest.raises(ValueError):
             prior.sample_envelope(10, generator=0, **bad)
 

@@ -131,6 +131,8 @@ class EnvelopeResult:
         n_violations: proposals whose occupancy exceeded the envelope (each raised its
             cell's bound and restarted the pass); 0 when the first envelope held.
         time_s: wall-clock seconds.
+        fell_back: the envelope was still violated after ``max_restarts`` passes, so the
+            final pass ran under the flat bound 1 (plain rejection from the box: exact, slower).
     """
 
     samples: torch.Tensor
@@ -139,6 +141,7 @@ class EnvelopeResult:
     z_estimate: float
     n_violations: int
     time_s: float
+    fell_back: bool = False
 
 
 @dataclass(frozen=True)
@@ -456,6 +459,7 @@ class OccupancyPointPrior(Distribution):
     def sample_envelope(
         self, n: int, *, generator: SeedLike, grid: int = 24, margin: float = 2.0, floor: float = 0.05,
         batch_size: int = 4096, max_proposals: int = 10_000_000, max_restarts: int = 20,
+        on_exhausted: str = "rejection",
     ) -> EnvelopeResult:
         """``n`` draws by rejection from the piecewise-constant :meth:`envelope`.
 
@@ -470,17 +474,27 @@ class OccupancyPointPrior(Distribution):
         ``(mean bound) / Z`` per draw against ``1 / Z`` for :meth:`sample_rejection`
         (docs/BENCHMARKS.md section 12 measures both, and their agreement, on benchmark scenes).
 
+        A network with peaks narrower than a cell can break the envelope pass after pass
+        (seen once in 3,000 pile scenes). After ``max_restarts`` violated passes,
+        ``on_exhausted="rejection"`` (the default) runs the last pass under the flat bound 1,
+        which is plain rejection from the box: still exact, only slower
+        (:attr:`EnvelopeResult.fell_back` is set). ``"raise"`` raises instead.
+
         Raises:
             PriorExhaustedError: more than ``max_proposals`` proposals in one pass.
-            RuntimeError: the envelope was violated ``max_restarts`` times.
+            RuntimeError: ``on_exhausted="raise"`` and the envelope was violated more than
+                ``max_restarts`` times.
         """
         _check_int(n, "n", 1)
         _check_int(batch_size, "batch_size", 1)
         _check_int(max_proposals, "max_proposals", 1)
         _check_int(max_restarts, "max_restarts", 0)
+        if on_exhausted not in ("rejection", "raise"):
+            raise ValueError(f"on_exhausted must be 'rejection' or 'raise', got {on_exhausted!r}")
         t0 = time.perf_counter()
         g = torch_generator(generator)
         env = self.envelope(grid, margin=margin, floor=floor)
+        fell_back = False
         n_grid = (grid + 1) ** 3
         low, high = self.low.to(torch.float64), self.high.to(torch.float64)
         size = (high - low) / grid
@@ -513,12 +527,16 @@ class OccupancyPointPrior(Distribution):
                         violations += int(over.sum())
                         restarts += 1
                         if restarts > max_restarts:
-                            raise RuntimeError(
-                                f"the occupancy exceeded the envelope at {violations} proposals in {restarts} passes; "
-                                "use a finer grid, a larger margin or floor, or sampler='rejection'")
-                        raised = (margin * p[over] + floor).clamp(max=1.0)
-                        flat = flat.scatter_reduce(0, idx[over], raised, reduce="amax")
-                        env = flat.reshape(env.shape)
+                            if on_exhausted == "raise":
+                                raise RuntimeError(
+                                    f"the occupancy exceeded the envelope at {violations} proposals in {restarts} "
+                                    "passes; use a finer grid, a larger margin or floor, or sampler='rejection'")
+                            # An occupancy is <= 1, so the flat bound 1 cannot be violated.
+                            env, fell_back = torch.ones_like(env), True
+                        else:
+                            raised = (margin * p[over] + floor).clamp(max=1.0)
+                            flat = flat.scatter_reduce(0, idx[over], raised, reduce="amax")
+                            env = flat.reshape(env.shape)
                         violated = True
                         break
                     acc = torch.log(u) < log_p - torch.log(bound)
@@ -529,7 +547,7 @@ class OccupancyPointPrior(Distribution):
                     break
         samples = torch.cat(kept)[:n]
         z = n_kept / proposed * float(env.mean())
-        return EnvelopeResult(samples, proposed, n_grid, z, violations, time.perf_counter() - t0)
+        return EnvelopeResult(samples, proposed, n_grid, z, violations, time.perf_counter() - t0, fell_back)
 
     def sample_hmc(
         self,
