@@ -475,7 +475,7 @@ class OccupancyPointPrior(Distribution):
         (docs/BENCHMARKS.md section 12 measures both, and their agreement, on benchmark scenes).
 
         A network with peaks narrower than a cell can break the envelope pass after pass
-        (one pile scene of a generation run, seed 2100272, did). After ``max_restarts`` violated passes,
+        (a pile scene of seeds 2100272-2100275 did, in a generation run). After ``max_restarts`` violated passes,
         ``on_exhausted="rejection"`` (the default) runs the last pass under the flat bound 1,
         which is plain rejection from the box: still exact, only slower
         (:attr:`EnvelopeResult.fell_back` is set). ``"raise"`` raises instead.
