@@ -219,7 +219,7 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r5", "amortised6_r5", "grasp6_r3"),
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r7", "amortised6_r7", "grasp6_r5"),
                                                        (4, None, "amortised4_default", None)])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
@@ -258,10 +258,11 @@ def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
     assert model_fingerprint(model) != fp
 
 
-@pytest.mark.parametrize("teacher, name", [("grasp6_r1", "amortised6_r1"), ("grasp6_r3", "amortised6_r3")])
+@pytest.mark.parametrize("teacher, name", [("grasp6_r1", "amortised6_r1"), ("grasp6_r3", "amortised6_r3"),
+                                           ("grasp6_r5", "amortised6_r5")])
 def test_the_earlier_defaults_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation, teacher, name):
     # The heads of the earlier 6-DoF defaults stay shipped with their teachers (grasp6_r1 until
-    # docs/BENCHMARKS.md 11.13, grasp6_r3 until 11.16).
+    # docs/BENCHMARKS.md 11.13, grasp6_r3 until 11.16, grasp6_r5 until 11.18).
     model = models.load_grasp_model(6, teacher)
     head = models.load_amortised_head(name)
     assert models.SHIPPED_AMORTISED_HEADS[name] == teacher

@@ -98,19 +98,19 @@ def load_default_occupancy() -> nn.Module:
     return net.eval()
 
 
-DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r5"}
+DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r7"}
 """Name (stem in :data:`MODELS_DIR`) of the default grasp model per DoF.  The 6-DoF default is
-``grasp6_r5`` (issue 13's success classifier on rounds 1 + 2 + 4 + 5, round 5 proposed around the
-antipodal heuristic's grasps; it plans with the most pessimistic of its five members, ``combine="min"``,
-and an approach prior, ``approach_kappa`` 2), which beat ``grasp6_r3`` on the same 500 packed and 500 pile
-benchmark rounds (docs/BENCHMARKS.md sections 11.15-11.16).  The earlier defaults stay shipped by
-name: ``grasp6_r3`` (the default of 11.13-11.15), ``grasp6_r1`` (the proposal of the round-2 data; the
-default until 11.13) and ``grasp6_r0`` (it was ``grasp6_default``; the proposal of the round-1 data and the
-plan-equivalence test need it)."""
+``grasp6_r7`` (issue 13's success classifier on round 7's 42,750 lift tests, read through an occupancy
+encoder retrained on the standard training objects; ``combine="min"`` and ``approach_kappa`` 2 like
+``grasp6_r5``), which beat ``grasp6_r5`` on the same 500 packed and 500 pile benchmark rounds
+(docs/BENCHMARKS.md section 11.18).  The earlier defaults stay shipped by name: ``grasp6_r5`` (the default
+of 11.16-11.17, the proposal of round 7's data), ``grasp6_r3`` (the default of 11.13-11.15), ``grasp6_r1``
+(the proposal of the round-2 data; the default until 11.13) and ``grasp6_r0`` (it was ``grasp6_default``;
+the proposal of the round-1 data and the plan-equivalence test need it)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "90103582e5cffd1e97cf3d3517d08ddc462ae7ce7404691c8fa5db3018ea0d57",
+    6: "b1af20057890cd523589c02707cf5f1919f7f290be9ac7f4e2ee0ae26753df45",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
@@ -134,13 +134,18 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r3": "0bc674237c7109799de690907a0eaed4425fd8350a1ec99a0bb13776fdc84902",
     # Issue 13's round 5: the classifier on rounds 1 + 2 + 4 + 5 (5: antipodal proposals on the six clean views),
     # planning with the pessimistic ensemble (``combine="min"``), ``approach_kappa`` 2 and its optimum
-    # calibrator (docs/BENCHMARKS.md 11.15): the 6-DoF default since 11.16.
-    "grasp6_r5": DEFAULT_GRASP_CHECKSUM[6],
+    # calibrator (docs/BENCHMARKS.md 11.15): the 6-DoF default of 11.16-11.17, the proposal of round 7's data.
+    "grasp6_r5": "90103582e5cffd1e97cf3d3517d08ddc462ae7ce7404691c8fa5db3018ea0d57",
+    # Issue 13's round 7: the classifier on round 7's data through the occupancy encoder retrained on the
+    # standard training objects, ``combine="min"``, ``approach_kappa`` 2 and its optimum calibrator
+    # (docs/BENCHMARKS.md 11.18): the 6-DoF default since 11.18.
+    "grasp6_r7": DEFAULT_GRASP_CHECKSUM[6],
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
     "amortised6_r3": "7606cc0d51c81c1d0ac1659ff80f9a88a976920d20a24f7fc2bfb14b40c252ba",
     "amortised6_r5": "0f00e0e4c55e67bab9666707c2599b5551b81fd556b4112337ea6a2ee5ed32bd",
+    "amortised6_r7": "09b42a2fa72d41c05e774072f82ef15f4a757a3f6f2a82bd35815072c6559043",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -193,9 +198,9 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
     4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
-    6: "2c649cef74525d8409cb538d7a86c32145418394e02ef2d1233219db885a9607",
+    6: "e1e725641a1b517c51b9dac4712cf630baab5b8e07c5badd006f347d941c6311",
 }
-"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r5.pt``) (the trained GraspModel: occupancy
+"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r7.pt``) (the trained GraspModel: occupancy
 network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
 
 
@@ -340,6 +345,7 @@ SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised4_default": "grasp4_default",
     "amortised6_r3": "grasp6_r3",
     "amortised6_r5": "grasp6_r5",
+    "amortised6_r7": "grasp6_r7",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
