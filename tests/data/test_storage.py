@@ -95,6 +95,21 @@ def test_manifest_resume_rules(tmp_path):
         Manifest.load_or_create(tmp_path, {"scene": "pile", "grasps_per_scene": 10})
 
 
+def test_a_pinned_model_is_the_same_wherever_it_lies(tmp_path):
+    # A posterior proposal names its model by path and pins it by sha256: another checkout resumes the dataset.
+    prop = lambda path, sha: {"type": "mixture", "components": [{"type": "antipodal"},  # noqa: E731
+                                                                 {"type": "posterior", "model": path, "sha256": sha}]}
+    Manifest(config={"proposal": prop("/a/grasp6_r5", "ab12")}).save(tmp_path)
+    assert Manifest.load_or_create(tmp_path, {"proposal": prop("/elsewhere/grasp6_r5", "ab12")}).config["proposal"] \
+        == prop("/a/grasp6_r5", "ab12")
+    with pytest.raises(ValueError, match="differs in: proposal"):
+        Manifest.load_or_create(tmp_path, {"proposal": prop("/a/grasp6_r5", "cd34")})
+    # without a pin the path is all there is, and it counts
+    Manifest(config={"proposal": {"type": "posterior", "model": "/a/m"}}).save(tmp_path)
+    with pytest.raises(ValueError, match="another configuration"):
+        Manifest.load_or_create(tmp_path, {"proposal": {"type": "posterior", "model": "/b/m"}})
+
+
 def test_object_arrays_must_hold_strings(tmp_path):
     with pytest.raises(TypeError, match="strings"):
         write_shard(tmp_path / "s.h5", {"bad": np.array([1, "a"], dtype=object)})

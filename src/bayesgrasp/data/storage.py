@@ -271,6 +271,18 @@ def check_disjoint_shards(records: Iterable[ShardRecord], where: str | Path) -> 
             "overlapping shards from manifest.json and the folder, or regenerate into a new folder")
 
 
+def _identity(value: Any) -> Any:
+    """``value`` as compared on resume: a file named by a path and pinned by its ``sha256`` (a
+    proposal's model) is the same file wherever it lies, so its ``model`` path is left out (a
+    dataset grown from another checkout, or on another machine, still resumes)."""
+    if isinstance(value, dict):
+        drop = {"model"} if isinstance(value.get("sha256"), str) and "model" in value else set()
+        return {k: _identity(v) for k, v in value.items() if k not in drop}
+    if isinstance(value, list):
+        return [_identity(v) for v in value]
+    return value
+
+
 @dataclass
 class Manifest:
     """manifest.json: configuration, version and the finished shards of a dataset folder."""
@@ -301,9 +313,9 @@ class Manifest:
         raw = json.loads(path.read_text())
         if raw.get("format") != MANIFEST_FORMAT:
             raise ValueError(f"{path}: manifest format {raw.get('format')} is not {MANIFEST_FORMAT}")
-        if raw["config"] != config:
+        if _identity(raw["config"]) != _identity(config):
             diff = sorted(k for k in set(raw["config"]) | set(config)
-                          if raw["config"].get(k) != config.get(k))
+                          if _identity(raw["config"].get(k)) != _identity(config.get(k)))
             raise ValueError(f"{folder} holds a dataset with another configuration "
                              f"(differs in: {', '.join(diff)}); use a new --out folder")
         shards = {k: ShardRecord(**v) for k, v in raw["shards"].items()}
