@@ -21,8 +21,8 @@ from collections.abc import Sequence
 from bayesgrasp import __version__
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "train_occupancy", "train_grasp", "train_amortised", "snre", "benchmark", "demo", "objects",
-                                "study")
+SUBCOMMANDS: tuple[str, ...] = ("toy", "sim", "generate", "relabel", "train_occupancy", "train_grasp", "train_amortised", "snre",
+                                "benchmark", "demo", "objects", "study")
 
 
 def build_parser() -> argparse.ArgumentParser:
