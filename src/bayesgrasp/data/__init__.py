@@ -5,6 +5,7 @@
 - :mod:`~bayesgrasp.data.generation`: scene -> observation -> labelled grasps, per shard;
 - :mod:`~bayesgrasp.data.parallel`: resumable, growable runs, local processes or Ray;
 - :mod:`~bayesgrasp.data.lock`: one writing run per dataset folder;
+- :mod:`~bayesgrasp.data.relabel`: a dataset's labels under the benchmark's execution (contact allowed);
 - :mod:`~bayesgrasp.data.dataset`: PyTorch datasets and a balanced sampler.
 
 Simulation modules are imported lazily (inside the functions that need them).
@@ -37,6 +38,7 @@ from bayesgrasp.data.proposals import (
     build_proposal,
     uniform_prior,
 )
+from bayesgrasp.data.relabel import RelabelSummary, relabel_dataset
 from bayesgrasp.data.storage import (
     CorruptShardError,
     Manifest,
@@ -51,8 +53,9 @@ __all__ = [
     "BACKENDS", "SHIPPED_CONFIGS", "BalancedBatchSampler", "CorruptShardError", "FolderLock",
     "FolderLockedError", "GenerationSummary",
     "GraspBatch", "GraspDataset", "GraspView", "Manifest", "MixtureProposal", "PosteriorProposal",
-    "PriorProposal", "Proposal", "ProposalContext", "ShardRecord", "ShardResult", "SurfaceNormalProposal",
+    "PriorProposal", "Proposal", "ProposalContext", "RelabelSummary", "ShardRecord", "ShardResult", "SurfaceNormalProposal",
     "TopDownProposal", "build_proposal", "derive_seed", "generate_scene_data", "generate_shard",
-    "load_config", "occupancy_labels", "plan_missing", "plan_shards", "read_shard", "reason_names", "run_generation",
+    "load_config", "occupancy_labels", "plan_missing", "plan_shards", "read_shard", "reason_names", "relabel_dataset",
+    "run_generation",
     "shard_name", "uniform_prior", "verify_shard", "check_disjoint_shards", "write_generated_shard", "write_shard",
 ]

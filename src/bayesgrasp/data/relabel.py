@@ -18,16 +18,18 @@ seed (a fresh world per scene, the recorded finger force), and the manifest's
 configuration is the source's with ``lift.abort_on_contact=false`` plus
 ``relabelled_from`` (the source folder's name and its shards' checksums), so
 ``bayesgrasp generate`` refuses to grow it as if it were a generated folder.
-Replaying a row with the source's own setting reproduces its stored label
-(the scene, the hand and the lift test are deterministic; tested).
+Relabelling gives, array for array, what generating the same seeds with
+``abort_on_contact=false`` gives (the scene, the hand and the lift test are
+deterministic; tested).
 
 Resumable like generation: shards already written (listed in the manifest and
 intact) are skipped; one run per output folder (its :class:`FolderLock`).
 
-Why not a generic "replay with any lift setting": other changes (force, closing,
-the fast lift) alter every simulated row, which is generation's cost again; this
-one change touches a quarter of the rows, and those are the cheap, early-aborted
-ones whose replay is cut short by no early exit.
+Why this one change and not any lift setting: other changes (force, closing, the
+fast lift) can alter every simulated row, so they cost a whole generation again;
+this one can only alter the rows that touched on the approach (a quarter to
+three eighths of round 7's).  Generate with the strict labels and relabel: the
+reverse is impossible, since a grasp that touched and then held is not marked.
 """
 
 from __future__ import annotations

@@ -140,6 +140,10 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     # standard training objects, ``combine="min"``, ``approach_kappa`` 2 and its optimum calibrator
     # (docs/BENCHMARKS.md 11.18): the 6-DoF default since 11.18.
     "grasp6_r7": DEFAULT_GRASP_CHECKSUM[6],
+    # ``grasp6_r7`` retrained on the benchmark's labels (round 7 relabelled: a contact on the approach stops it
+    # there, ``bayesgrasp relabel``) with its optimum calibrator: the best pile planner, worse on packed scenes,
+    # so not the default (docs/BENCHMARKS.md 11.19).
+    "grasp6_r7c": "8b79af7471f8c5f87266557b46eb67c6e0f5ef3e3f9fffd31f743622269dfa34",
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
