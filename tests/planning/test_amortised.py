@@ -245,6 +245,20 @@ def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_obs
             plan(held_out_observation, models.load_grasp_model(dof, other), generator=5, amortised=head)
 
 
+def test_the_head_of_a_named_model_is_found_for_it_and_refuses_the_default(held_out_observation):
+    # amortised6_r7c belongs to grasp6_r7c (shipped by name, not the default; docs/BENCHMARKS.md 11.19).
+    model = models.load_grasp_model(6, "grasp6_r7c")
+    head = models.load_amortised_head("amortised6_r7c")
+    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r7c"] == "grasp6_r7c"
+    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r7c"
+    full = plan(held_out_observation, model, generator=5)
+    fast = plan(held_out_observation, model, generator=5, amortised=head)
+    # Distillation's held-out scenes: median gap 0.02 nats for the top cell, every plan within 1 nat here.
+    assert fast.best.log_posterior >= full.best.log_posterior - 1.0
+    with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
+        plan(held_out_observation, models.load_default_grasp_model(6), generator=5, amortised=head)
+
+
 def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
     # Calibrators map reported probabilities only; the plans, hence the head, stay valid.
     from bayesgrasp.inference.calibration import IsotonicCalibrator

@@ -150,6 +150,7 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "amortised6_r3": "7606cc0d51c81c1d0ac1659ff80f9a88a976920d20a24f7fc2bfb14b40c252ba",
     "amortised6_r5": "0f00e0e4c55e67bab9666707c2599b5551b81fd556b4112337ea6a2ee5ed32bd",
     "amortised6_r7": "09b42a2fa72d41c05e774072f82ef15f4a757a3f6f2a82bd35815072c6559043",
+    "amortised6_r7c": "caba35d0666d610983894c72b340d5f7c721c02269da7e2a4fba237b0c33549d",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -350,6 +351,7 @@ SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised6_r3": "grasp6_r3",
     "amortised6_r5": "grasp6_r5",
     "amortised6_r7": "grasp6_r7",
+    "amortised6_r7c": "grasp6_r7c",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
