@@ -67,8 +67,15 @@ def test_manifest_records_the_source_and_the_new_lift(strict, relabelled) -> Non
     assert out["config"]["relabelled_from"]["shards"] == {k: v["checksum"] for k, v in src["shards"].items()}
     assert out["summary"]["grasps"] == src["summary"]["grasps"]
     assert out["summary"]["positives"] >= src["summary"]["positives"]  # a contact never turns a success to a failure
-    rec = next(iter(out["shards"].values()))
-    assert "relabel" in rec["timings"] and rec["counts"]["relabel_replayed"] >= 0
+    touch = reason_names().index("contact_on_approach")
+    for name, rec in out["shards"].items():
+        a, b = read_shard(strict / name).arrays, read_shard(relabelled / name).arrays
+        # every touching row replayed, the new successes counted, the steps those of the replays
+        assert rec["counts"]["relabel_replayed"] == int((a["reason"] == touch).sum())
+        assert rec["counts"]["relabel_flipped"] == int(b["label"].sum() - a["label"].sum())
+        assert rec["counts"]["physics_steps"] == int(b["n_steps"].sum())
+        assert "relabel" in rec["timings"] and rec["seeds"] == src["shards"][name]["seeds"]
+    assert out["summary"]["of_source_shards"] == len(src["shards"])
 
 
 def test_a_rerun_resumes_and_a_damaged_shard_is_redone(strict, relabelled, tmp_path) -> None:

@@ -46,6 +46,7 @@ import numpy as np
 
 from bayesgrasp.data.generation import _gripper_spec, reason_names
 from bayesgrasp.data.lock import FolderLock
+from bayesgrasp.data.parallel import _update_summary
 from bayesgrasp.data.storage import Manifest, ShardRecord, read_shard, write_shard
 
 __all__ = ["RelabelSummary", "relabel_config", "relabel_dataset", "relabel_shard_arrays"]
@@ -197,6 +198,7 @@ def relabel_dataset(source: str | Path, out: str | Path, *,
                 checksum = write_shard(out / name, arrays, meta)
                 counts = dict(rec.counts)
                 counts["positives"] = int(arrays["label"].sum())
+                counts["physics_steps"] = int(arrays["n_steps"].sum())  # the replays' steps replace the aborted ones
                 for i, r in enumerate(reason_names()):
                     counts[f"reason_{r}"] = int((arrays["reason"] == i).sum())
                 counts["relabel_replayed"], counts["relabel_flipped"] = st["replayed"], st["flipped"]
@@ -204,14 +206,8 @@ def relabel_dataset(source: str | Path, out: str | Path, *,
                 timings["relabel"] = round(st["seconds"], 3)
                 manifest.add(ShardRecord(name=name, checksum=checksum, seeds=list(rec.seeds), counts=counts,
                                          timings=timings))
-                totals = manifest.totals()
-                manifest.summary = {
-                    "scenes": totals.get("scenes", 0), "grasps": totals.get("grasps", 0),
-                    "positives": totals.get("positives", 0),
-                    "positive_rate": totals["positives"] / totals["grasps"] if totals.get("grasps") else None,
-                    "shards": len(manifest.shards), "of_source_shards": len(records),
-                    "seed_ranges": sorted(r.seeds for r in manifest.shards.values()),
-                }
+                _update_summary(manifest)
+                manifest.summary["of_source_shards"] = len(records)
                 manifest.save(out)
                 done += 1
             if progress is not None:
