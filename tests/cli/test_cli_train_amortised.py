@@ -48,3 +48,24 @@ def test_train_amortised_writes_a_head_of_its_teacher_and_resumes(tmp_path, caps
     capsys.readouterr()
     assert main(["train-amortised", "--dof", "4", "--data", str(data), "--teacher", str(teacher)]) == 2
     assert "--out is required" in capsys.readouterr().err
+
+
+def test_a_teacher_folder_of_another_model_is_refused(tmp_path, capsys):
+    import torch
+
+    from bayesgrasp import models
+    from bayesgrasp.models import checkpoint
+
+    data = _folder(tmp_path / "train", [10])
+    teacher = tmp_path / "teacher"
+    args = ["train-amortised", "--dof", "4", "--data", str(data), "--teacher", str(teacher), "--n-prior", "64",
+            "--teacher-only", "--no-progress"]
+    assert main(args) == 0
+    other = models.load_default_grasp_model(4)
+    with torch.no_grad():
+        next(other.ratio.parameters()).add_(0.01)  # another model: one weight moved
+    checkpoint.save(other, tmp_path / "other4")
+    capsys.readouterr()
+    assert main(args + ["--model", str(tmp_path / "other4")]) == 2
+    assert "planned by another grasp model" in capsys.readouterr().err
+    assert main(args) == 0  # its own model still resumes from it

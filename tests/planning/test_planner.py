@@ -221,3 +221,101 @@ def test_fingertip_centred_grasp_lifts_a_box_in_simulation():
         bad = lift_test(world, gripper, T_palm)
     assert ok.label == 1, ok.reason
     assert bad.label == 0
+
+
+def _two_bump_posterior() -> tuple[GraspPosterior, torch.Tensor]:
+    """4-DoF posterior with a tall narrow bump (2 mm) and a lower broad one (2 cm) in grasp point, and one grasp at each."""
+    point = OccupancyPointPrior(smooth_box_log_occupancy([BOX]), (0.02, 0.02, 0.055), (0.28, 0.28, 0.3))
+    prior = OccupancyGraspPrior(point, 4)
+    narrow = torch.tensor([0.135, 0.15, 0.09], dtype=torch.float64)
+    broad = torch.tensor([0.17, 0.15, 0.09], dtype=torch.float64)
+
+    def log_ratio(h: torch.Tensor, s: float) -> torch.Tensor:
+        c = prior.grasp_point(h)
+        p = 1e-4 + 0.9 * torch.exp(-((c - narrow) ** 2).sum(-1) / (2 * 0.002**2)) \
+            + 0.6 * torch.exp(-((c - broad) ** 2).sum(-1) / (2 * 0.02**2))
+        return torch.log(p / 0.05)
+
+    post = GraspPosterior(prior, log_ratio, prior.manifold, 4)
+    h = torch.zeros(2, 5, dtype=torch.float64)
+    h[:, 3] = 1.0
+    h[0, :3], h[1, :3] = narrow, broad
+    h[:, :3] += h[:, :3] - prior.grasp_point(h)  # move each grasp so that its grasp point is the bump's centre
+    assert torch.allclose(prior.grasp_point(h), torch.stack([narrow, broad]), atol=1e-12)
+    return post, h
+
+
+def test_perturbed_poses_keep_the_grasp_first_and_share_their_jitter():
+    from bayesgrasp.geometry.rotations import quat_xyzw_angle
+    from bayesgrasp.planning import perturbed_poses
+
+    g = torch.Generator().manual_seed(0)
+    h6 = torch.cat([torch.rand(3, 3, generator=g, dtype=torch.float64),
+                    torch.nn.functional.normalize(torch.randn(3, 4, generator=g, dtype=torch.float64), dim=-1)], -1)
+    p = perturbed_poses(h6, 4000, 0.01, 0.1, generator=1)
+    assert p.shape == (3, 4000, 7) and torch.equal(p[:, 0], h6)
+    assert torch.allclose(p[..., 3:].norm(dim=-1), torch.ones(3, 4000, dtype=torch.float64))
+    d = p[..., :3] - h6[:, None, :3]
+    assert torch.allclose(d[0], d[1]) and torch.allclose(d[0], d[2])  # common random numbers
+    assert float(d[0, 1:].std()) == pytest.approx(0.01, rel=0.05)
+    # a rotation vector ~ N(0, s^2 I_3): its angle has mean s * sqrt(8 / pi) (a chi distribution with 3 dof)
+    angle = quat_xyzw_angle(p[..., 3:], h6[:, None, 3:].expand_as(p[..., 3:]))
+    assert float(angle[:, 1:].mean()) == pytest.approx(0.1 * math.sqrt(8 / math.pi), rel=0.05)
+    assert torch.allclose(angle[0], angle[1], atol=1e-9)  # the same turn about each grasp's own axes
+    h4 = torch.tensor([[0.1, 0.1, 0.1, 1.0, 0.0]], dtype=torch.float64)
+    p4 = perturbed_poses(h4, 2000, 0.0, 0.2, generator=1)
+    assert torch.allclose(p4[..., 3:].norm(dim=-1), torch.ones(1, 2000, dtype=torch.float64))
+    assert torch.equal(p4[..., :3], h4[:, None, :3].expand(1, 2000, 3))
+    assert float(torch.atan2(p4[0, 1:, 4], p4[0, 1:, 3]).std()) == pytest.approx(0.2, rel=0.05)
+    assert torch.equal(perturbed_poses(h6, 1, 0.01, 0.1, generator=1)[:, 0], h6)
+    for bad in (dict(n=0), dict(position_scale=-1.0), dict(rotation_scale=math.nan)):
+        with pytest.raises(ValueError):
+            perturbed_poses(h6, **{"n": 3, "position_scale": 0.01, "rotation_scale": 0.1, **bad}, generator=0)
+
+
+def test_smoothed_log_ratio_is_the_expected_ratio_under_the_jitter():
+    from bayesgrasp.planning import smoothed_log_ratio
+
+    post, h = _two_bump_posterior()
+    s = 0.005
+    got = smoothed_log_ratio(post, h, 20000, s, 0.0, generator=0)
+    # E[exp(-|c + d - m|^2 / (2 w^2))] over d ~ N(0, s^2 I_3) is (w^2 / v)^(3/2) exp(-|c - m|^2 / (2 v)), v = w^2 + s^2
+    def bump(height: float, w: float, dist: float) -> float:
+        v = w**2 + s**2
+        return height * (w**2 / v) ** 1.5 * math.exp(-dist**2 / (2 * v))
+
+    expected = [math.log((1e-4 + bump(0.9, 0.002, 0.0) + bump(0.6, 0.02, 0.035)) / 0.05),
+                math.log((1e-4 + bump(0.9, 0.002, 0.035) + bump(0.6, 0.02, 0.0)) / 0.05)]
+    assert got.shape == (2,)
+    assert torch.allclose(got, torch.tensor(expected, dtype=torch.float64), atol=0.03)
+    # without jitter it is the ratio itself
+    assert torch.allclose(smoothed_log_ratio(post, h, 5, 0.0, 0.0, generator=0), post.log_ratio(h))
+
+
+def test_rank_noise_prefers_the_plateau_to_the_narrow_peak():
+    from dataclasses import replace
+
+    from bayesgrasp.planning.planner import _ranked_grasps
+
+    post, h = _two_bump_posterior()
+    plain = plan_posterior(post, generator=0, n_prior=50, k=2, steps=0, n_success_samples=200)
+    values = post.posterior.log_prob(h)
+    assert float(values[0]) > float(values[1])  # the narrow peak is the MAP of the two
+    result = replace(plain.map_result, points=h, values=values)
+    ranked = _ranked_grasps(post, result, plain.success_rate, 5, (0.01, 0.2))
+    assert torch.equal(ranked[0].h, h[0]) and ranked[0].score == 1.0
+    robust = _ranked_grasps(post, result, plain.success_rate, 5, (0.01, 0.2), (0.005, 0.0), 64, torch.Generator().manual_seed(0))
+    assert torch.equal(robust[0].h, h[1]) and robust[0].score == 1.0 and 0.0 < robust[1].score < 1.0
+    # each grasp still reports its own log posterior, log ratio and prior
+    assert robust[0].log_posterior == pytest.approx(float(values[1])) and robust[1].log_posterior == pytest.approx(float(values[0]))
+    assert robust[0].log_ratio == pytest.approx(float(post.log_ratio(h[1:])[0]))
+    # through plan_posterior: the option is checked, the jitter drawn from the plan's generator (deterministic)
+    a = plan_posterior(post, generator=4, n_prior=300, k=6, steps=5, n_success_samples=200, rank_noise=(0.005, 0.05))
+    b = plan_posterior(post, generator=4, n_prior=300, k=6, steps=5, n_success_samples=200, rank_noise=(0.005, 0.05))
+    assert [g.score for g in a.grasps] == [g.score for g in b.grasps] and a.grasps[0].score == 1.0
+    assert "rank" in a.timing
+    for bad in ((0.0, 0.0), (0.01,), (-0.01, 0.1), "x"):
+        with pytest.raises(ValueError, match="rank_noise"):
+            plan_posterior(post, generator=0, n_prior=50, k=2, rank_noise=bad)
+    with pytest.raises(ValueError, match="rank_samples"):
+        plan_posterior(post, generator=0, n_prior=50, k=2, rank_noise=(0.01, 0.1), rank_samples=1)

@@ -86,13 +86,22 @@ def _teacher(model, scenes, folder: Path, args: argparse.Namespace, label: str) 
     from bayesgrasp.planning.planner import prior_exhausted
     from bayesgrasp.planning.posterior import GraspPosterior
 
+    from bayesgrasp.planning.amortised import model_fingerprint
+
     folder.mkdir(parents=True, exist_ok=True)
     out: dict[int, object] = {}
+    fingerprint = model_fingerprint(model)
     t0 = time.perf_counter()
     for i, (seed, pts) in enumerate(scenes):
         path = folder / f"scene_{seed:010d}.pt"
         if path.is_file():
             d = torch.load(path, weights_only=True)
+            # A file planned by another model would silently teach its plans (files written before
+            # the fingerprint was recorded carry none and are taken as they are).
+            if d.get("teacher_fingerprint", fingerprint) != fingerprint:
+                raise ValueError(f"{path} was planned by another grasp model (fingerprint "
+                                 f"{str(d['teacher_fingerprint'])[:12]}..., --model's is {fingerprint[:12]}...): "
+                                 "give --teacher a folder of its own")
             if d.get("skipped"):
                 continue
             out[seed] = TeacherScene.from_dict(d)
@@ -100,11 +109,12 @@ def _teacher(model, scenes, folder: Path, args: argparse.Namespace, label: str) 
         posterior = GraspPosterior.from_model(model, pts, rng=seed)
         try:
             scene = teacher_scene(posterior, generator=args.seed + seed, n_prior=args.n_prior)
-            payload = {**scene.to_dict(), "scene_seed": seed, "n_prior": args.n_prior, "seed": args.seed}
+            payload = {**scene.to_dict(), "scene_seed": seed, "n_prior": args.n_prior, "seed": args.seed,
+                       "teacher_fingerprint": fingerprint}
         except (EmptyObservationError, ValueError, RuntimeError) as err:
             if prior_exhausted(err) is None and not isinstance(err, EmptyObservationError):
                 raise
-            scene, payload = None, {"skipped": True, "scene_seed": seed}
+            scene, payload = None, {"skipped": True, "scene_seed": seed, "teacher_fingerprint": fingerprint}
         atomic_write(path, lambda f, p=payload: torch.save(p, f))
         if scene is not None:
             out[seed] = scene

@@ -54,6 +54,8 @@ from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
 from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
 from bayesgrasp.geometry.rotations import (
     quat_xyzw_angle,
+    quat_xyzw_multiply,
+    quat_xyzw_normalize,
     quat_xyzw_to_matrix,
     s1_to_top_down_quat_xyzw,
 )
@@ -84,6 +86,8 @@ __all__ = [
     "plan_amortised",
     "plan_posterior",
     "prior_exhausted",
+    "perturbed_poses",
+    "smoothed_log_ratio",
 ]
 
 
@@ -245,11 +249,116 @@ class _SupportOnly:
         return self.prior.sample(sample_shape, generator=generator)
 
 
+def perturbed_poses(h: torch.Tensor, n: int, position_scale: float, rotation_scale: float, *,
+                    generator: SeedLike) -> torch.Tensor:
+    """``n`` poses about each grasp of ``h``: the grasp itself, then ``n - 1`` jittered copies.
+
+    The jitter is shared by all grasps (common random numbers, so that two grasps are compared on
+    the same offsets): a world-frame position offset ~ N(0, ``position_scale``^2 I) and a rotation
+    about the grasp's own axes by a rotation vector ~ N(0, ``rotation_scale``^2 I) (6-DoF), or a
+    turn of the top-down angle ~ N(0, ``rotation_scale``^2) (4-DoF).
+
+    Args:
+        h: ``(K, D)`` grasps, D = 7 (x, y, z, qx, qy, qz, qw) or 5 (x, y, z, cos a, sin a).
+        n: poses per grasp (>= 1; 1 is the grasp alone).
+        position_scale, rotation_scale: standard deviations (m, rad), >= 0.
+        generator: seed or ``torch.Generator`` of the offsets.
+
+    Returns:
+        ``(K, n, D)``, ``[:, 0]`` equal to ``h``.
+    """
+    if h.ndim != 2 or h.shape[-1] not in (5, 7):
+        raise ValueError(f"h must have shape (K, 5) or (K, 7), got {tuple(h.shape)}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be an int >= 1, got {n!r}")
+    for name, v in (("position_scale", position_scale), ("rotation_scale", rotation_scale)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    g = torch_generator(generator)
+    K, D = h.shape
+    d_pos = torch.randn(n, 3, generator=g, dtype=h.dtype) * float(position_scale)
+    d_pos[0] = 0.0
+    out = h.unsqueeze(1).expand(K, n, D).clone()
+    out[..., :3] = out[..., :3] + d_pos
+    if D == 7:
+        omega = torch.randn(n, 3, generator=g, dtype=h.dtype) * float(rotation_scale)
+        omega[0] = 0.0
+        angle = torch.linalg.vector_norm(omega, dim=-1, keepdim=True)
+        # sin(|w| / 2) w / |w|, written to stay finite (and exact) at w = 0
+        sinc = torch.where(angle > 1e-12, torch.sin(0.5 * angle) / angle.clamp_min(1e-12), torch.full_like(angle, 0.5))
+        dq = torch.cat([omega * sinc, torch.cos(0.5 * angle)], dim=-1)
+        out[..., 3:7] = quat_xyzw_normalize(quat_xyzw_multiply(out[..., 3:7], dq.expand(K, n, 4)))
+    else:
+        da = torch.randn(n, generator=g, dtype=h.dtype) * float(rotation_scale)
+        da[0] = 0.0
+        c, s_ = torch.cos(da), torch.sin(da)
+        x, y = out[..., 3].clone(), out[..., 4].clone()
+        out[..., 3], out[..., 4] = c * x - s_ * y, s_ * x + c * y
+    return out
+
+
+def smoothed_log_ratio(posterior: GraspPosterior, h: torch.Tensor, n: int, position_scale: float,
+                       rotation_scale: float, *, generator: SeedLike) -> torch.Tensor:
+    """log of the mean ratio over jittered copies of each grasp: ``log mean_j r(S = 1 | h_j, obs)``.
+
+    The ratio is p(S = 1 | h, obs) / p(S = 1 | obs), so this is the log of the success the model
+    expects when the hand lands within the jitter of :func:`perturbed_poses` around each grasp
+    (up to the scene's constant): a grasp on a narrow ridge of the classifier scores lower than
+    one on a plateau of the same height.
+
+    Args:
+        posterior: the grasp posterior of one observation.
+        h: ``(K, D)`` grasps on the posterior's manifold.
+        n, position_scale, rotation_scale, generator: see :func:`perturbed_poses`.
+
+    Returns:
+        ``(K,)``.
+    """
+    poses = perturbed_poses(h, n, position_scale, rotation_scale, generator=generator)
+    with torch.no_grad():
+        log_r = posterior.log_ratio_fn(poses.reshape(-1, h.shape[-1]), 1.0).reshape(h.shape[0], n)
+    return torch.logsumexp(log_r, dim=1) - math.log(n)
+
+
+def _rank_noise(rank_noise: Sequence[float] | None, rank_samples: int) -> tuple[float, float] | None:
+    """``rank_noise`` checked: None or (position m, rotation rad), both finite and >= 0."""
+    if isinstance(rank_samples, bool) or not isinstance(rank_samples, int) or rank_samples < 2:
+        raise ValueError(f"rank_samples must be an int >= 2, got {rank_samples!r}")
+    if rank_noise is None:
+        return None
+    try:
+        pos, rot = (float(v) for v in rank_noise)
+    except (TypeError, ValueError):
+        raise ValueError(f"rank_noise must be None or (position m, rotation rad), got {rank_noise!r}") from None
+    if not all(math.isfinite(v) and v >= 0 for v in (pos, rot)) or pos == rot == 0:
+        raise ValueError(f"rank_noise must hold two finite numbers >= 0, not both 0, got {rank_noise!r}")
+    return pos, rot
+
+
 def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: SuccessRateEstimate, n_alternatives: int,
-                   min_separation: tuple[float, float]) -> list[Grasp]:
-    """The distinct ranked optimiser results as :class:`Grasp` objects (world frame, scores, probabilities)."""
-    keep = _distinct(result.points, posterior.dof, *min_separation)[:n_alternatives]
-    pts = result.points[keep]
+                   min_separation: tuple[float, float], rank_noise: tuple[float, float] | None = None,
+                   rank_samples: int = 16, generator: torch.Generator | None = None) -> list[Grasp]:
+    """The distinct ranked optimiser results as :class:`Grasp` objects (world frame, scores, probabilities).
+
+    With ``rank_noise`` the results are first re-ranked by their objective with the log ratio
+    replaced by :func:`smoothed_log_ratio` (``rank_samples`` poses each, from ``generator``), and
+    each grasp's ``score`` is that objective relative to the best one's.
+    """
+    points, values = result.points, result.values
+    if rank_noise is not None:
+        finite = torch.isfinite(values)
+        smoothed = torch.full_like(values, -math.inf)
+        if bool(finite.any()):
+            with torch.no_grad():
+                log_r = posterior.log_ratio_fn(points[finite], 1.0)
+            smooth = smoothed_log_ratio(posterior, points[finite], rank_samples, *rank_noise, generator=generator)
+            smoothed[finite] = values[finite] - log_r + smooth
+        order = torch.argsort(smoothed, descending=True, stable=True)
+        points, values, rank_values = points[order], values[order], smoothed[order]
+    else:
+        rank_values = values
+    keep = _distinct(points, posterior.dof, *min_separation)[:n_alternatives]
+    pts = points[keep]
     with torch.no_grad():
         log_r = posterior.log_ratio(pts, 1.0)
         log_p = posterior.log_prior(pts)
@@ -260,14 +369,15 @@ def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: Succes
         if math.isfinite(success.success_rate) else None
     spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
     T_ws = grasp_pose_workspace(pts).numpy()
-    values = [float(result.values[idx]) for idx in keep]
-    best = max((v for v in values if math.isfinite(v)), default=math.nan)
+    ranks = [float(rank_values[idx]) for idx in keep]
+    values = [float(values[idx]) for idx in keep]
+    best = max((v for v in ranks if math.isfinite(v)), default=math.nan)
     grasps = []
     for i, log_posterior in enumerate(values):
         grasps.append(Grasp(
             T_world_grasp=posterior.T_world_workspace @ T_ws[i],
             width=posterior.max_opening,
-            score=min(1.0, math.exp(log_posterior - best)) if math.isfinite(log_posterior) else 0.0,
+            score=min(1.0, math.exp(ranks[i] - best)) if math.isfinite(ranks[i]) else 0.0,
             success_probability=float(p_succ[i]),
             success_probability_spread=float(spread[i]),
             h=pts[i].clone(),
@@ -299,6 +409,8 @@ def plan_posterior(
     normalize: bool = False,
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
+    rank_noise: Sequence[float] | None = None,
+    rank_samples: int = 16,
     n_success_samples: int | None = None,
     n_posterior_samples: int = 0,
     posterior_sampler: str = "imh",
@@ -336,6 +448,15 @@ def plan_posterior(
         n_alternatives: grasps reported (distinct ones, best first).
         min_separation: (metres, radians): two results closer than both are
             the same grasp.
+        rank_noise: None (default: the results ranked by their objective) or (position m,
+            rotation rad): rank them by the objective with log r replaced by its smoothed value
+            over ``rank_samples`` jittered poses (:func:`smoothed_log_ratio`: the success the model
+            expects if the hand lands within that noise), which prefers plateaus to narrow peaks
+            of the classifier; each grasp's ``score`` is then that objective relative to the best
+            one's, while ``log_posterior`` / ``log_ratio`` stay the grasp's own.  The jitter is
+            drawn from ``generator`` after the optimisation.
+        rank_samples: poses per grasp for ``rank_noise`` (the grasp and ``rank_samples - 1``
+            jittered copies; default 16).
         n_success_samples: fresh prior samples for p(S = 1 | obs); None (default)
             reuses the ``n_prior`` initial draws, which are prior samples too.
         n_posterior_samples: posterior samples in total (0: none).
@@ -373,6 +494,7 @@ def plan_posterior(
         prior_weight = 0.0
     if posterior_sampler not in ("imh", "hmc"):
         raise ValueError(f"posterior_sampler must be 'imh' or 'hmc', got {posterior_sampler!r}")
+    noise = _rank_noise(rank_noise, rank_samples)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
@@ -408,7 +530,9 @@ def plan_posterior(
             else find_map(post, init, method="cg", steps=steps)
         timing["optimise"] = time.perf_counter() - t
 
-        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
+        t = time.perf_counter()
+        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g)
+        timing["rank"] = time.perf_counter() - t
     check_finite(result.points, "the optimised grasps (a non-finite posterior value or gradient?)")
 
     samples = hmc_result = imh_result = None
@@ -446,6 +570,8 @@ def plan_amortised(
     step_sizes: float | Sequence[float] | None = None,
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
+    rank_noise: Sequence[float] | None = None,
+    rank_samples: int = 16,
     n_success_samples: int = 256,
     prior_starts: bool = True,
     extra_timing: dict[str, float] | None = None,
@@ -473,7 +599,7 @@ def plan_amortised(
         generator: the only randomness (the prior draws for p(S = 1 | obs)).
         n_cells, k, steps: cells proposed, starts kept, optimiser steps.
         method, step_sizes: of :func:`~bayesgrasp.inference.map.find_map` (``"adam"`` or ``"gd"``).
-        n_alternatives, min_separation: as in :func:`plan_posterior`.
+        n_alternatives, min_separation, rank_noise, rank_samples: as in :func:`plan_posterior`.
         n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
             estimate (success probabilities are then NaN; an unlabelled model's given rate is used
             without draws either way).
@@ -509,6 +635,7 @@ def plan_amortised(
         raise ValueError("n_success_samples must be 0 or >= 2")
     if method not in ("adam", "gd"):
         raise ValueError(f"method must be 'adam' or 'gd', got {method!r}")
+    noise = _rank_noise(rank_noise, rank_samples)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
@@ -562,7 +689,9 @@ def plan_amortised(
     result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes)
     timing["optimise"] = time.perf_counter() - t
 
-    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation)
+    t = time.perf_counter()
+    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g)
+    timing["rank"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
     return GraspPlan(grasps, result, candidate_values, success, None, None, timing, posterior.dof, posterior)
 
