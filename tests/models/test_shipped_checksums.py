@@ -38,7 +38,7 @@ def test_every_shipped_json_carries_its_pinned_checksum() -> None:
         assert meta["format_version"] == checkpoint.FORMAT_VERSION
         assert meta["checksum"] == pin == models.pinned_checksum(models.MODELS_DIR / f"{name}.json")
         assert meta["sha256"] == hashlib.sha256((models.MODELS_DIR / f"{name}.pt").read_bytes()).hexdigest()
-    assert models.DEFAULT_GRASP_NAME == {4: "grasp4_default", 6: "grasp6_r7"}
+    assert models.DEFAULT_GRASP_NAME == {4: "grasp4_default", 6: "grasp6_r7p"}
     assert models.DEFAULT_GRASP_CHECKSUM == {dof: models.SHIPPED_CHECKSUMS[name]
                                              for dof, name in models.DEFAULT_GRASP_NAME.items()}
     assert models.DEFAULT_OCCUPANCY_CHECKSUM == models.SHIPPED_CHECKSUMS["occupancy_default"]
@@ -92,21 +92,27 @@ def test_an_edited_shipped_occupancy_json_is_refused(tmp_path, monkeypatch) -> N
 
 
 def test_shipped_6dof_models_load_by_name_and_are_pinned() -> None:
-    m = models.load_grasp_model(6, "grasp6_r7")
+    m = models.load_grasp_model(6, "grasp6_r7p")
     assert int(m.dof) == 6
-    # the 6-DoF default is round 7's classifier (docs/BENCHMARKS.md 11.18); the earlier defaults stay
-    # loadable by name, and the generic name grasp6_default (the first model's old file name) means the default
-    assert models.default_grasp_stem(6) == models.MODELS_DIR / "grasp6_r7"
-    for earlier in ("grasp6_r0", "grasp6_r1", "grasp6_r3", "grasp6_r5"):
+    # the 6-DoF default is the product of round 7's two classifiers (docs/BENCHMARKS.md 11.20); the earlier
+    # defaults stay loadable by name, and the generic name grasp6_default (the first model's old file name)
+    # means the default
+    assert models.default_grasp_stem(6) == models.MODELS_DIR / "grasp6_r7p"
+    for earlier in ("grasp6_r0", "grasp6_r1", "grasp6_r3", "grasp6_r5", "grasp6_r7", "grasp6_r7c"):
         assert checkpoint.read_metadata(models.MODELS_DIR / earlier)["sha256"] != models.DEFAULT_GRASP_SHA256[6]
-    r0, r1, r3, r5 = (models.load_grasp_model(6, name) for name in ("grasp6_r0", "grasp6_r1", "grasp6_r3", "grasp6_r5"))
+    r0, r1, r3, r5, r7, r7c = (models.load_grasp_model(6, name) for name in
+                               ("grasp6_r0", "grasp6_r1", "grasp6_r3", "grasp6_r5", "grasp6_r7", "grasp6_r7c"))
     default = models.load_grasp_model(6, "grasp6_default")
-    same = lambda a, b: all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))  # noqa: E731
-    assert same(default, m) and not any(same(earlier, m) for earlier in (r0, r1, r3, r5))
+    same = lambda a, b: a.state_dict().keys() == b.state_dict().keys() and all(  # noqa: E731
+        torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert same(default, m) and not any(same(earlier, m) for earlier in (r0, r1, r3, r5, r7, r7c))
     assert same(models.load_default_grasp_model(6), m)
-    assert default.approach_kappa == 2.0 and default.ratio.combine == "min" and r1.approach_kappa == 0.0
-    assert len(m.ratio.members) == 5 and m.optimum_calibrator is not None
-    assert r3.ratio.combine == "mean_ratio" and r5.ratio.combine == "min"
+    assert default.approach_kappa == 2.0 and default.ratio.combine == "mean_log" and r1.approach_kappa == 0.0
+    assert len(m.ratio.members) == 10 and m.optimum_calibrator is not None
+    assert r3.ratio.combine == "mean_ratio" and r5.ratio.combine == "min" == r7.ratio.combine == r7c.ratio.combine
+    # The product holds the two models' members, in order, and reads the scene through their (one) encoder.
+    pairs = zip(m.ratio.members, [*r7.ratio.members, *r7c.ratio.members], strict=True)
+    assert all(same(a, b) for a, b in pairs) and same(m.occupancy, r7.occupancy) and same(r7.occupancy, r7c.occupancy)
     # round 7 reads the scene through its own encoder (retrained on the standard training objects), the
     # earlier models through the shipped occupancy network
     occ = models.load_default_occupancy()

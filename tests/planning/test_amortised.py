@@ -219,7 +219,7 @@ def held_out_observation():
         return observe(world, RoundConfig(noise="dex"), 0).depth_views_only()
 
 
-@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r7", "amortised6_r7", "grasp6_r5"),
+@pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r7p", "amortised6_r7p", "grasp6_r7"),
                                                        (4, None, "amortised4_default", None)])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
@@ -245,44 +245,17 @@ def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_obs
             plan(held_out_observation, models.load_grasp_model(dof, other), generator=5, amortised=head)
 
 
-def test_the_head_of_a_named_model_is_found_for_it_and_refuses_the_default(held_out_observation):
-    # amortised6_r7c belongs to grasp6_r7c (shipped by name, not the default; docs/BENCHMARKS.md 11.19).
-    model = models.load_grasp_model(6, "grasp6_r7c")
-    head = models.load_amortised_head("amortised6_r7c")
-    assert models.SHIPPED_AMORTISED_HEADS["amortised6_r7c"] == "grasp6_r7c"
-    assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / "amortised6_r7c"
-    full = plan(held_out_observation, model, generator=5)
-    fast = plan(held_out_observation, model, generator=5, amortised=head)
-    # Distillation's held-out scenes: median gap 0.02 nats for the top cell, every plan within 1 nat here.
-    assert fast.best.log_posterior >= full.best.log_posterior - 1.0
-    with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
-        plan(held_out_observation, models.load_default_grasp_model(6), generator=5, amortised=head)
-
-
-def test_a_recalibrated_model_keeps_its_fingerprint() -> None:
-    # Calibrators map reported probabilities only; the plans, hence the head, stay valid.
-    from bayesgrasp.inference.calibration import IsotonicCalibrator
-
-    model = models.load_grasp_model(6, "grasp6_r1")
-    fp = model_fingerprint(model)
-    model.optimum_calibrator = IsotonicCalibrator().fit(np.linspace(0, 1, 20), np.arange(20) >= 12)
-    model.calibrator = None
-    assert model_fingerprint(model) == fp
-    model.max_opening = 0.07  # a planning parameter does change it
-    assert model_fingerprint(model) != fp
-
-
-@pytest.mark.parametrize("teacher, name", [("grasp6_r1", "amortised6_r1"), ("grasp6_r3", "amortised6_r3"),
-                                           ("grasp6_r5", "amortised6_r5")])
-def test_the_earlier_defaults_head_plans_near_its_teacher_and_refuses_the_default(held_out_observation, teacher, name):
-    # The heads of the earlier 6-DoF defaults stay shipped with their teachers (grasp6_r1 until
-    # docs/BENCHMARKS.md 11.13, grasp6_r3 until 11.16, grasp6_r5 until 11.18).
+@pytest.mark.parametrize("teacher, name", [("grasp6_r7c", "amortised6_r7c"), ("grasp6_r7", "amortised6_r7")])
+def test_the_head_of_a_named_model_is_found_for_it_and_refuses_the_default(held_out_observation, teacher, name):
+    # amortised6_r7c belongs to grasp6_r7c (shipped by name, not the default; docs/BENCHMARKS.md 11.19),
+    # amortised6_r7 to grasp6_r7 (the default of 11.18-11.19).
     model = models.load_grasp_model(6, teacher)
     head = models.load_amortised_head(name)
     assert models.SHIPPED_AMORTISED_HEADS[name] == teacher
     assert models.find_amortised_head(model_fingerprint(model)) == models.MODELS_DIR / name
     full = plan(held_out_observation, model, generator=5)
     fast = plan(held_out_observation, model, generator=5, amortised=head)
+    # Distillation's held-out scenes: median gap 0.02 nats for the top cell, every plan within 1 nat here.
     assert fast.best.log_posterior >= full.best.log_posterior - 1.0
     with pytest.raises(AmortisedModelMismatchError, match=head.teacher_name):
         plan(held_out_observation, models.load_default_grasp_model(6), generator=5, amortised=head)

@@ -26,7 +26,8 @@ def test_shipped_models_match_their_pinned_checksums(tmp_path, monkeypatch):
     for dof in (4, 6):
         m = models.load_default_grasp_model(dof)
         assert m.dof == dof and not m.training
-        assert len(m.ratio.members) == 5
+        # the 6-DoF default is the product of two five-member models (docs/BENCHMARKS.md 11.20)
+        assert len(m.ratio.members) == {4: 5, 6: 10}[dof]
     # A replaced file is caught, whatever its JSON says.
     stem = tmp_path / "grasp4_default"
     for ext in (".pt", ".json"):

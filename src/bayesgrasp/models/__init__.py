@@ -98,19 +98,20 @@ def load_default_occupancy() -> nn.Module:
     return net.eval()
 
 
-DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r7"}
+DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r7p"}
 """Name (stem in :data:`MODELS_DIR`) of the default grasp model per DoF.  The 6-DoF default is
-``grasp6_r7`` (issue 13's success classifier on round 7's 42,750 lift tests, read through an occupancy
-encoder retrained on the standard training objects; ``combine="min"`` and ``approach_kappa`` 2 like
-``grasp6_r5``), which beat ``grasp6_r5`` on the same 500 packed and 500 pile benchmark rounds
-(docs/BENCHMARKS.md section 11.18).  The earlier defaults stay shipped by name: ``grasp6_r5`` (the default
-of 11.16-11.17, the proposal of round 7's data), ``grasp6_r3`` (the default of 11.13-11.15), ``grasp6_r1``
-(the proposal of the round-2 data; the default until 11.13) and ``grasp6_r0`` (it was ``grasp6_default``;
-the proposal of the round-1 data and the plan-equivalence test need it)."""
+``grasp6_r7p`` (issue 13's product model: the ten members of ``grasp6_r7`` and ``grasp6_r7c``, combined by the
+mean of their log probabilities, so it plans with the geometric mean of the strict and the benchmark's labels;
+``approach_kappa`` 2 and its own optimum calibrator), which matched ``grasp6_r7`` on the same 500 packed
+benchmark rounds and beat it on the same 500 pile rounds (docs/BENCHMARKS.md sections 11.19-11.20).  The earlier
+defaults stay shipped by name: ``grasp6_r7`` (the default of 11.18-11.19), ``grasp6_r5`` (the default of
+11.16-11.17, the proposal of round 7's data), ``grasp6_r3`` (the default of 11.13-11.15), ``grasp6_r1`` (the
+proposal of the round-2 data; the default until 11.13) and ``grasp6_r0`` (it was ``grasp6_default``; the
+proposal of the round-1 data and the plan-equivalence test need it)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
     4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
-    6: "b1af20057890cd523589c02707cf5f1919f7f290be9ac7f4e2ee0ae26753df45",
+    6: "427cc9384f9b05902936c2667293eeda6921388993cb0859205342627e16e5e1",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
 ``fingertip_offset``, prior box, the occupancy and ratio configs...) and the
@@ -138,12 +139,15 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r5": "90103582e5cffd1e97cf3d3517d08ddc462ae7ce7404691c8fa5db3018ea0d57",
     # Issue 13's round 7: the classifier on round 7's data through the occupancy encoder retrained on the
     # standard training objects, ``combine="min"``, ``approach_kappa`` 2 and its optimum calibrator
-    # (docs/BENCHMARKS.md 11.18): the 6-DoF default since 11.18.
-    "grasp6_r7": DEFAULT_GRASP_CHECKSUM[6],
+    # (docs/BENCHMARKS.md 11.18): the 6-DoF default of 11.18-11.19.
+    "grasp6_r7": "b1af20057890cd523589c02707cf5f1919f7f290be9ac7f4e2ee0ae26753df45",
     # ``grasp6_r7`` retrained on the benchmark's labels (round 7 relabelled: a contact on the approach stops it
     # there, ``bayesgrasp relabel``) with its optimum calibrator: the best pile planner, worse on packed scenes,
     # so not the default (docs/BENCHMARKS.md 11.19).
     "grasp6_r7c": "8b79af7471f8c5f87266557b46eb67c6e0f5ef3e3f9fffd31f743622269dfa34",
+    # The product of ``grasp6_r7`` and ``grasp6_r7c`` (their ten members, ``combine="mean_log"``) with its own
+    # optimum calibrator: the 6-DoF default since docs/BENCHMARKS.md 11.20.
+    "grasp6_r7p": DEFAULT_GRASP_CHECKSUM[6],
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
     "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
@@ -151,6 +155,7 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "amortised6_r5": "0f00e0e4c55e67bab9666707c2599b5551b81fd556b4112337ea6a2ee5ed32bd",
     "amortised6_r7": "09b42a2fa72d41c05e774072f82ef15f4a757a3f6f2a82bd35815072c6559043",
     "amortised6_r7c": "caba35d0666d610983894c72b340d5f7c721c02269da7e2a4fba237b0c33549d",
+    "amortised6_r7p": "e783a6a972398c430ed0faf6222e31ca443a33d3fdb0cac7f8b631a73f3b04ae",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -203,9 +208,9 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
     4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
-    6: "e1e725641a1b517c51b9dac4712cf630baab5b8e07c5badd006f347d941c6311",
+    6: "0cb01c826add8c4ef26532b9038ff9abd8f6b559ceb9e57b8fc58827366a0005",
 }
-"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r7.pt``) (the trained GraspModel: occupancy
+"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r7p.pt``) (the trained GraspModel: occupancy
 network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
 
 
@@ -352,6 +357,7 @@ SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised6_r5": "grasp6_r5",
     "amortised6_r7": "grasp6_r7",
     "amortised6_r7c": "grasp6_r7c",
+    "amortised6_r7p": "grasp6_r7p",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
