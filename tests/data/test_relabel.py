@@ -103,3 +103,19 @@ def test_refusals(strict, relabelled, tiny_generation_config, tmp_path) -> None:
     # generate does not grow a relabelled folder as if it were its own
     with pytest.raises(ValueError, match="another configuration"):
         run_generation(_config(tiny_generation_config, False), relabelled, **RUN)
+
+
+def test_workers_write_what_one_process_writes(strict, relabelled, tmp_path) -> None:
+    seen: list[tuple[str, int, int]] = []
+    two = relabel_dataset(strict, tmp_path / "two", workers=2, progress=lambda *a: seen.append(a))
+    assert two.shards_relabelled == two.shards_total == RUN["n_scenes"]
+    assert sorted(n for n, _, _ in seen) == sorted(json.loads((relabelled / "manifest.json").read_text())["shards"])
+    assert [d for _, d, _ in seen] == [1, 2] and all(t == RUN["n_scenes"] for _, _, t in seen)
+    for name in json.loads((relabelled / "manifest.json").read_text())["shards"]:
+        a, b = read_shard(relabelled / name).arrays, read_shard(tmp_path / "two" / name).arrays
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    m1 = json.loads((relabelled / "manifest.json").read_text())
+    m2 = json.loads((tmp_path / "two" / "manifest.json").read_text())
+    assert {k: v["counts"] for k, v in m1["shards"].items()} == {k: v["counts"] for k, v in m2["shards"].items()}
+    with pytest.raises(ValueError, match="workers"):
+        relabel_dataset(strict, tmp_path / "zero", workers=0)

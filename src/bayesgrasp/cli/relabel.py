@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("source", type=Path, help="a generated dataset folder (labelled with abort_on_contact=true)")
     p.add_argument("--out", type=Path, required=True, help="the relabelled folder (created; resumed if present)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes relabelling shards at once (default 1; the output is the same for any number)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
-        s = relabel_dataset(args.source, args.out, progress=progress)
+        s = relabel_dataset(args.source, args.out, workers=args.workers, progress=progress)
     finally:
         bar.close()
     print(f"dataset {s.folder}: {s.shards_total} shards ({s.shards_relabelled} relabelled by this run)")

@@ -154,23 +154,51 @@ class RelabelSummary:
         return self.positives / self.grasps if self.grasps else float("nan")
 
 
-def relabel_dataset(source: str | Path, out: str | Path, *,
+def _relabel_shard_file(source: str, out: str, name: str, source_checksum: str,
+                        generation: dict[str, Any]) -> tuple[str, str, dict[str, int], dict[str, Any]]:
+    """Relabel one shard file into ``out``: (name, written checksum, its new counts, the replay's stats).
+
+    Runs in the calling process or in a worker (one writer per shard file); returns only small parts.
+    """
+    shard = read_shard(Path(source) / name, verify=True)
+    if shard.checksum != source_checksum:
+        raise ValueError(f"{Path(source) / name}: checksum differs from its manifest's")
+    arrays, st = relabel_shard_arrays(shard.arrays, generation)
+    meta = dict(shard.meta)
+    meta["relabelled"] = {"source_checksum": source_checksum, "replayed": st["replayed"], "flipped": st["flipped"]}
+    checksum = write_shard(Path(out) / name, arrays, meta)
+    counts = {"positives": int(arrays["label"].sum()),
+              "physics_steps": int(arrays["n_steps"].sum())}  # the replays' steps replace the aborted ones
+    for i, r in enumerate(reason_names()):
+        counts[f"reason_{r}"] = int((arrays["reason"] == i).sum())
+    counts["relabel_replayed"], counts["relabel_flipped"] = st["replayed"], st["flipped"]
+    return name, checksum, counts, st
+
+
+def relabel_dataset(source: str | Path, out: str | Path, *, workers: int = 1,
                     progress: Callable[[str, int, int], None] | None = None) -> RelabelSummary:
     """Write ``out``: the dataset ``source`` labelled with the benchmark's execution.
 
     Args:
         source: a generated dataset folder labelled with ``abort_on_contact=True``.
         out: the relabelled folder (created; resumed if it holds a run of the same source).
-        progress: ``callback(shard_name, shards_done, shards)`` after each shard.
+        workers: processes relabelling shards at once (default 1: this process).  Each worker
+            rebuilds its shards' scenes and writes its shard files, the calling process keeps the
+            manifest; the output is the same for any number of workers (each shard is replayed
+            alone, from its scenes' seeds).
+        progress: ``callback(shard_name, shards_done, shards)`` after each shard (in the order they
+            finish with ``workers > 1``).
 
     Raises:
         FileNotFoundError: no manifest in ``source``.
         ValueError: nothing to relabel (see :func:`relabel_config`), ``out`` is ``source``,
-            or ``out`` holds another dataset.
+            ``out`` holds another dataset, or ``workers`` is not an int >= 1.
         CorruptShardError: a source shard fails its checksum.
         FolderLockedError: another run holds ``out``.
     """
     t0 = time.perf_counter()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     source, out = Path(source), Path(out)
     path = source / Manifest.FILENAME
     if not path.is_file():
@@ -182,41 +210,76 @@ def relabel_dataset(source: str | Path, out: str | Path, *,
     if not records:
         raise ValueError(f"{source} holds no finished shards")
     cfg = relabel_config(raw["config"], {k: r.checksum for k, r in records.items()}, source.name)
-    done = 0
     out.mkdir(parents=True, exist_ok=True)
     with FolderLock(out):
         manifest = Manifest.load_or_create(out, cfg)
-        for k, (name, rec) in enumerate(sorted(records.items(), key=lambda kv: kv[1].seeds)):
-            if not manifest.finished(out, name, verify=True):
-                shard = read_shard(source / name, verify=True)
-                if shard.checksum != rec.checksum:
-                    raise ValueError(f"{source / name}: checksum differs from its manifest's")
-                arrays, st = relabel_shard_arrays(shard.arrays, cfg["generation"])
-                meta = dict(shard.meta)
-                meta["relabelled"] = {"source_checksum": rec.checksum, "replayed": st["replayed"],
-                                      "flipped": st["flipped"]}
-                checksum = write_shard(out / name, arrays, meta)
-                counts = dict(rec.counts)
-                counts["positives"] = int(arrays["label"].sum())
-                counts["physics_steps"] = int(arrays["n_steps"].sum())  # the replays' steps replace the aborted ones
-                for i, r in enumerate(reason_names()):
-                    counts[f"reason_{r}"] = int((arrays["reason"] == i).sum())
-                counts["relabel_replayed"], counts["relabel_flipped"] = st["replayed"], st["flipped"]
-                timings = dict(rec.timings)
-                timings["relabel"] = round(st["seconds"], 3)
-                manifest.add(ShardRecord(name=name, checksum=checksum, seeds=list(rec.seeds), counts=counts,
-                                         timings=timings))
-                _update_summary(manifest)
-                manifest.summary["of_source_shards"] = len(records)
-                manifest.save(out)
-                done += 1
+        ordered = sorted(records.items(), key=lambda kv: kv[1].seeds)
+        todo = [name for name, _ in ordered if not manifest.finished(out, name, verify=True)]
+        seen = len(records) - len(todo)
+
+        def landed(name: str, checksum: str, new_counts: dict[str, int], st: dict[str, Any]) -> None:
+            nonlocal seen
+            rec = records[name]
+            timings = dict(rec.timings)
+            timings["relabel"] = round(st["seconds"], 3)
+            manifest.add(ShardRecord(name=name, checksum=checksum, seeds=list(rec.seeds),
+                                     counts={**rec.counts, **new_counts}, timings=timings))
+            _update_summary(manifest)
+            manifest.summary["of_source_shards"] = len(records)
+            manifest.save(out)
+            seen += 1
             if progress is not None:
-                progress(name, k + 1, len(records))
+                progress(name, seen, len(records))
+
+        if progress is not None and seen:
+            progress(ordered[0][0], seen, len(records))
+        generation = cfg["generation"]
+        if workers == 1 or len(todo) <= 1:
+            for name in todo:
+                landed(*_relabel_shard_file(str(source), str(out), name, records[name].checksum, generation))
+        else:
+            _relabel_in_workers(str(source), str(out), todo, records, generation, workers, landed)
         manifest.save(out)
         totals = manifest.totals()
+    done = len(todo)
     names = reason_names()
     return RelabelSummary(folder=out, shards_total=len(manifest.shards), shards_relabelled=done,
                           replayed=totals.get("relabel_replayed", 0), flipped=totals.get("relabel_flipped", 0),
                           grasps=totals.get("grasps", 0), positives=totals.get("positives", 0),
                           wall_s=time.perf_counter() - t0,
                           reasons={r: totals.get(f"reason_{r}", 0) for r in names})
+
+
+def _relabel_in_workers(source: str, out: str, todo: list[str], records: dict[str, ShardRecord],
+                        generation: dict[str, Any], workers: int, landed: Callable[..., None]) -> None:
+    """``todo``'s shards relabelled by ``workers`` spawned processes, each landed as it finishes.
+
+    Spawned rather than forked (PyBullet and torch state are not fork-safe), one torch thread each.
+    A worker's error is raised here after the shards already finished are landed (a rerun resumes).
+    """
+    import concurrent.futures as cf
+    import multiprocessing
+    import os
+
+    ctx = multiprocessing.get_context("spawn")
+    env_threads = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the spawned workers
+    try:
+        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            futures = [pool.submit(_relabel_shard_file, source, out, name, records[name].checksum, generation)
+                       for name in todo]
+            error: BaseException | None = None
+            for fut in cf.as_completed(futures):
+                try:
+                    result = fut.result()
+                except BaseException as err:  # keep landing the others, then raise the first
+                    error = error or err
+                    continue
+                landed(*result)
+            if error is not None:
+                raise error
+    finally:
+        if env_threads is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = env_threads
