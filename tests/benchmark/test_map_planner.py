@@ -171,3 +171,49 @@ def test_map6_fast_plans_through_its_head_and_refuses_another_model(model6, mode
         MAPPlanner(model4, seed=0, amortised=head)
     with pytest.raises(ValueError, match="objective"):
         MAPPlanner(model6, seed=0, amortised=head, objective="ratio")
+
+
+def test_remember_failures_moves_the_next_plan_off_the_failed_grasp(model6, thin_box_observation):
+    from bayesgrasp.planning.planner import near_poses
+
+    sep = (0.02, 0.35)
+    plain = MAPPlanner(model6, seed=0, **TINY)
+    first = plain(thin_box_observation).best
+    plain.report_outcome(first, False)  # without remember_failures an outcome changes nothing
+    assert plain.failed == []
+    memory = MAPPlanner(model6, seed=0, remember_failures=True, **TINY)
+    assert np.array_equal(memory(thin_box_observation).best.T_world_grasp, first.T_world_grasp)  # nothing failed yet
+    memory.report_outcome(first, True)
+    assert memory.failed == []  # a success is not remembered
+    memory.report_outcome(first, False)
+    out = memory(thin_box_observation)
+    T = np.stack([g.T_world_grasp for g in out.grasps])
+    near = near_poses(T, first.T_world_grasp[None], *sep)
+    # The best grasp is away from the failed one; any result near it is ranked after all others, score 0.
+    assert not near[0] and (not near.any() or near[np.argmax(near):].all())
+    assert all(g.score == 0.0 for g, n in zip(out.grasps, near) if n)
+    assert len(memory.last_plan.grasps) == len(out.grasps)
+    memory.reseed(0)  # a new round forgets
+    assert memory.failed == []
+    with pytest.raises(TypeError, match="remember_failures"):
+        MAPPlanner(model6, seed=0, remember_failures=1)
+    with pytest.raises(ValueError, match="one or the other"):
+        MAPPlanner(model6, seed=0, remember_failures=True, avoid=[np.eye(4)])
+
+
+def test_near_poses_counts_the_jaws_turned_by_pi_as_the_same_grasp():
+    from bayesgrasp.planning.planner import near_poses
+
+    def pose(angle_z=0.0, angle_x=0.0, t=(0.0, 0.0, 0.0)):
+        cz, sz, cx, sx = np.cos(angle_z), np.sin(angle_z), np.cos(angle_x), np.sin(angle_x)
+        T = np.eye(4)
+        T[:3, :3] = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]]) @ np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+        T[:3, 3] = t
+        return T
+
+    ref = pose()[None]
+    cases = {"same": (pose(), True), "turned by pi": (pose(np.pi), True), "1 cm off": (pose(t=(0.01, 0, 0)), True),
+             "3 cm off": (pose(t=(0.03, 0, 0)), False), "tilted 0.5 rad": (pose(angle_x=0.5), False),
+             "turned pi/2": (pose(np.pi / 2), False), "pi + 0.1": (pose(np.pi + 0.1), True)}
+    got = near_poses(np.stack([c[0] for c in cases.values()]), ref, 0.02, 0.35)
+    assert dict(zip(cases, got.tolist())) == {k: v[1] for k, v in cases.items()}

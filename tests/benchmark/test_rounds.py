@@ -163,3 +163,30 @@ def test_benchmark_metrics_reproducibility_and_resume(tmp_path) -> None:
     assert _without_time(read_grasp_log(tmp_path / "b" / "grasps.csv")) == _without_time(
         read_grasp_log(tmp_path / "a" / "grasps.csv")
     )
+
+
+def test_a_planner_with_report_outcome_hears_every_attempt():
+    pytest.importorskip("pybullet")
+    from bayesgrasp.benchmark.rounds import RoundConfig, run_round
+    from bayesgrasp.planning.grasp import Grasp
+
+    class Listening:
+        name = "listening"
+
+        def __init__(self) -> None:
+            self.heard: list[tuple[np.ndarray, bool]] = []
+
+        def __call__(self, observation):
+            T = np.eye(4)
+            T[:3, 3] = (0.15, 0.15, 0.5)  # far above everything: closes on nothing, every time
+            return [Grasp(T, 0.08, 1.0, "listening")]
+
+        def report_outcome(self, grasp, success: bool) -> None:
+            self.heard.append((grasp.T_world_grasp, success))
+
+    planner = Listening()
+    config = RoundConfig(scene="packed", n_objects=2, object_set="random_urdfs_test", image_scale=0.5)
+    rnd, grasps = run_round(planner, config, 0, 0)
+    assert rnd.n_attempts == len(grasps) == len(planner.heard) == 2 and rnd.end_reason == "consecutive_failures"
+    assert [s for _, s in planner.heard] == [bool(g.label) for g in grasps] == [False, False]
+    assert np.allclose(planner.heard[0][0][:3, 3], (0.15, 0.15, 0.5))

@@ -319,3 +319,28 @@ def test_rank_noise_prefers_the_plateau_to_the_narrow_peak():
             plan_posterior(post, generator=0, n_prior=50, k=2, rank_noise=bad)
     with pytest.raises(ValueError, match="rank_samples"):
         plan_posterior(post, generator=0, n_prior=50, k=2, rank_noise=(0.01, 0.1), rank_samples=1)
+
+
+def test_avoid_ranks_the_results_near_a_failed_grasp_last():
+    from bayesgrasp.planning.planner import near_poses
+
+    post = analytic_posterior(4)
+    opts = dict(generator=2, n_success_samples=200, steps=20, n_alternatives=8)
+    free = plan_posterior(post, **opts)
+    failed = free.best.T_world_grasp
+    moved = plan_posterior(post, avoid=[failed], avoid_separation=(0.005, 0.1), **opts)
+    near = near_poses(np.stack([g.T_world_grasp for g in moved.grasps]), failed[None], 0.005, 0.1)
+    assert not near[0] and not np.allclose(moved.best.T_world_grasp, failed)  # another grasp first
+    assert not near.any() or near[np.argmax(near):].all()  # results near the failed one (if kept) come last
+    assert all(g.score == 0.0 for g, n in zip(moved.grasps, near) if n) and moved.best.score == 1.0
+    # every result near it (one mode, a wide separation): nothing else to try, the order stays, the scores are 0
+    same = plan_posterior(post, avoid=[failed], avoid_separation=(0.5, 3.2), **opts)
+    assert [g.log_posterior for g in same.grasps] == [g.log_posterior for g in free.grasps]
+    assert all(g.score == 0.0 for g in same.grasps)
+    # the log posteriors are the grasps' own; only the order and the scores changed
+    assert {round(g.log_posterior, 9) for g in moved.grasps} <= {round(float(v), 9) for v in moved.map_result.values}
+    assert [g.log_posterior for g in plan_posterior(post, avoid=None, **opts).grasps] == \
+        [g.log_posterior for g in free.grasps]
+    for bad in ((0.0, 0.3), (0.02,), "x"):
+        with pytest.raises(ValueError, match="avoid_separation"):
+            plan_posterior(post, avoid=[failed], avoid_separation=bad, **opts)

@@ -81,6 +81,10 @@ class MAPPlanner:
             :class:`~bayesgrasp.planning.amortised.AmortisedHead` distilled from ``model``: amortised
             MAP (:func:`~bayesgrasp.planning.planner.plan_amortised`; ``plan_options`` are then its
             options). A head of another model is refused here, before any round.
+        remember_failures: False (default: every plan sees only its observation, as VGN's and
+            GIGA's planners) or True: the grasps :meth:`report_outcome` reports failed in this
+            round are passed to ``plan`` as ``avoid`` (a memory of the round; the benchmark builds
+            one planner per round).
         **plan_options: passed to :func:`~bayesgrasp.planning.planner.plan`
             (``prior_sampler``, ``n_prior``, ``k``, ``steps``, ``method``, ``n_alternatives``,
             ``n_success_samples``, ``n_posterior_samples``, ...); default ``plan``'s
@@ -101,6 +105,7 @@ class MAPPlanner:
         objective: str = "posterior",
         name: str | None = None,
         amortised: AmortisedHead | None = None,
+        remember_failures: bool = False,
         **plan_options: Any,
     ) -> None:
         if not isinstance(model, GraspModel):
@@ -113,6 +118,10 @@ class MAPPlanner:
             if objective != "posterior":
                 raise ValueError("an amortised planner plans the MAP (objective 'posterior')")
             amortised.check_model(model)
+        if not isinstance(remember_failures, bool):
+            raise TypeError(f"remember_failures must be a bool, got {remember_failures!r}")
+        if remember_failures and "avoid" in plan_options:
+            raise ValueError("remember_failures passes the round's failed grasps as avoid: give one or the other")
         known = _PLAN_OPTIONS if amortised is None else _AMORTISED_OPTIONS
         unknown = sorted(set(plan_options) - known)
         if unknown:
@@ -129,6 +138,9 @@ class MAPPlanner:
         self.seed = self._check_seed(seed)
         self.generator = torch_generator(self.seed)
         self.last_plan: GraspPlan | None = None
+        self.remember_failures = remember_failures
+        #: world-frame poses ``(4, 4)`` of the grasps reported failed (:meth:`report_outcome`), with ``remember_failures``
+        self.failed: list[np.ndarray] = []
 
     @staticmethod
     def _check_seed(seed: object) -> int:
@@ -137,9 +149,21 @@ class MAPPlanner:
         return int(seed)
 
     def reseed(self, seed: int) -> None:
-        """Restart the planner's generator from ``seed`` (e.g. a round's seed)."""
+        """Restart the planner's generator from ``seed`` (e.g. a round's seed) and forget the failed grasps."""
         self.seed = self._check_seed(seed)
         self.generator = torch_generator(self.seed)
+        self.failed = []
+
+    def report_outcome(self, grasp: Grasp, success: bool) -> None:
+        """The executed ``grasp``'s outcome (the clutter benchmark reports every attempt of a round).
+
+        With ``remember_failures`` a failed grasp's pose joins :attr:`failed`, and later plans rank
+        the results near it last (``plan(..., avoid=...)``): the failure is evidence against that
+        grasp in this scene, which the next observation, a fresh noisy view of a scene the failed
+        grasp may barely have moved, does not carry.  Without it the outcome is ignored.
+        """
+        if self.remember_failures and not success:
+            self.failed.append(np.array(grasp.T_world_grasp, dtype=np.float64))
 
     def plan(self, observation: Observation) -> GraspPlan:
         """The full :class:`~bayesgrasp.planning.planner.GraspPlan` of ``observation`` (advances the generator).
@@ -148,9 +172,12 @@ class MAPPlanner:
             EmptyObservationError: nothing observed above the table.
         """
         obs = planning_observation(observation)
+        options = dict(self.plan_options)
+        if self.failed:
+            options["avoid"] = np.stack(self.failed)
         if self.amortised is not None:
-            return plan(obs, self.model, generator=self.generator, amortised=self.amortised, **self.plan_options)
-        return plan(obs, self.model, generator=self.generator, objective=self.objective, **self.plan_options)
+            return plan(obs, self.model, generator=self.generator, amortised=self.amortised, **options)
+        return plan(obs, self.model, generator=self.generator, objective=self.objective, **options)
 
     def __call__(self, observation: Observation) -> PlannerOutput:
         """Ranked grasps (world frame) for ``observation``; see the module docstring for the scores."""

@@ -11,6 +11,10 @@ and remove the object on success, until
 - the observation is empty (``empty_observation``), or
 - a safety cap on attempts is reached (``max_attempts``; not in the protocol).
 
+After every attempt a planner with a ``report_outcome(grasp, success)`` method is told the
+executed grasp's outcome (:class:`~bayesgrasp.benchmark.map_planner.MAPPlanner` with
+``remember_failures=True`` uses it; the published planners see only their observations).
+
 A scene in which no object could be placed (rare with the standard packed set: every
 drawn object overlapped or left the workspace) is logged as a round of 0 objects ending
 ``nothing_placed`` (it adds nothing to GSR or DR, as in VGN's loop); a run in which *no* round
@@ -266,6 +270,9 @@ def run_round(
                     p_success=-1.0 if math.isnan(g.success_probability) else g.success_probability,
                 )
             )
+            report = getattr(planner, "report_outcome", None)
+            if callable(report):  # a planner that learns within the round (MAPPlanner(remember_failures=True))
+                report(g, success)
             failures = 0 if success else failures + 1
             if failures >= config.max_consecutive_failures:
                 end = "consecutive_failures"

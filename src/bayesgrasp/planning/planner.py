@@ -52,6 +52,7 @@ import torch
 from bayesgrasp._checks import check_finite, trusted_values
 from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
 from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
+from bayesgrasp.geometry.transforms import check_transform
 from bayesgrasp.geometry.rotations import (
     quat_xyzw_angle,
     quat_xyzw_multiply,
@@ -335,14 +336,50 @@ def _rank_noise(rank_noise: Sequence[float] | None, rank_samples: int) -> tuple[
     return pos, rot
 
 
+def _check_avoid(avoid: Sequence[np.ndarray] | np.ndarray | None,
+                 avoid_separation: Sequence[float]) -> tuple[np.ndarray | None, tuple[float, float]]:
+    """``avoid`` as ``(M, 4, 4)`` world-frame poses (None when empty), ``avoid_separation`` checked."""
+    try:
+        sep = tuple(float(v) for v in avoid_separation)
+    except (TypeError, ValueError):
+        sep = ()
+    if len(sep) != 2 or not all(math.isfinite(v) and v > 0 for v in sep):
+        raise ValueError(f"avoid_separation must be (metres, radians), both > 0, got {avoid_separation!r}")
+    if avoid is None or len(avoid) == 0:
+        return None, (sep[0], sep[1])
+    T = np.asarray(avoid, dtype=np.float64)
+    if T.ndim == 2:
+        T = T[None]
+    return check_transform(T, "avoid", batch=True), (sep[0], sep[1])
+
+
+def near_poses(T_a: np.ndarray, T_b: np.ndarray, max_position: float, max_angle: float) -> np.ndarray:
+    """``(K,)`` bool: is grasp ``T_a[i]`` within ``max_position`` (m) and ``max_angle`` (rad) of any ``T_b[j]``?
+
+    A parallel-jaw grasp turned by pi about its approach axis (its z) is the same grasp, so the
+    angle is the smaller of the two.  ``T_a``: ``(K, 4, 4)``, ``T_b``: ``(M, 4, 4)``, one frame.
+    """
+    dpos = np.linalg.norm(T_a[:, None, :3, 3] - T_b[None, :, :3, 3], axis=-1)
+    R_rel = np.einsum("kji,mjl->kmil", T_a[:, :3, :3], T_b[:, :3, :3])  # R_a^T R_b
+    cos = np.clip((np.trace(R_rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    # R_a^T R_b Rz(pi): the trace changes sign on its first two diagonal entries
+    tr_flip = -R_rel[..., 0, 0] - R_rel[..., 1, 1] + R_rel[..., 2, 2]
+    cos_flip = np.clip((tr_flip - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(np.maximum(cos, cos_flip))
+    return ((dpos < max_position) & (angle < max_angle)).any(axis=1)
+
+
 def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: SuccessRateEstimate, n_alternatives: int,
                    min_separation: tuple[float, float], rank_noise: tuple[float, float] | None = None,
-                   rank_samples: int = 16, generator: torch.Generator | None = None) -> list[Grasp]:
+                   rank_samples: int = 16, generator: torch.Generator | None = None,
+                   avoid: np.ndarray | None = None, avoid_separation: tuple[float, float] = (0.02, 0.35)) -> list[Grasp]:
     """The distinct ranked optimiser results as :class:`Grasp` objects (world frame, scores, probabilities).
 
     With ``rank_noise`` the results are first re-ranked by their objective with the log ratio
     replaced by :func:`smoothed_log_ratio` (``rank_samples`` poses each, from ``generator``), and
-    each grasp's ``score`` is that objective relative to the best one's.
+    each grasp's ``score`` is that objective relative to the best one's.  With ``avoid``
+    (``(M, 4, 4)`` world-frame poses) the results within ``avoid_separation`` of one of them
+    (:func:`near_poses`) are moved after all the others, in their order, and their score is 0.
     """
     points, values = result.points, result.values
     if rank_noise is not None:
@@ -357,6 +394,12 @@ def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: Succes
         points, values, rank_values = points[order], values[order], smoothed[order]
     else:
         rank_values = values
+    if avoid is not None:
+        T_world = posterior.T_world_workspace @ grasp_pose_workspace(points).numpy()
+        near = torch.from_numpy(near_poses(T_world, avoid, *avoid_separation))
+        order = torch.cat([torch.nonzero(~near).flatten(), torch.nonzero(near).flatten()])
+        points, values = points[order], values[order]
+        rank_values = torch.where(near[order], torch.tensor(-math.inf, dtype=rank_values.dtype), rank_values[order])
     keep = _distinct(points, posterior.dof, *min_separation)[:n_alternatives]
     pts = points[keep]
     with torch.no_grad():
@@ -411,6 +454,8 @@ def plan_posterior(
     min_separation: tuple[float, float] = (0.01, 0.2),
     rank_noise: Sequence[float] | None = None,
     rank_samples: int = 16,
+    avoid: Sequence[np.ndarray] | np.ndarray | None = None,
+    avoid_separation: Sequence[float] = (0.02, 0.35),
     n_success_samples: int | None = None,
     n_posterior_samples: int = 0,
     posterior_sampler: str = "imh",
@@ -457,6 +502,13 @@ def plan_posterior(
             drawn from ``generator`` after the optimisation.
         rank_samples: poses per grasp for ``rank_noise`` (the grasp and ``rank_samples - 1``
             jittered copies; default 16).
+        avoid: None (default) or world-frame grasp poses ``(M, 4, 4)`` (e.g. the grasps that already
+            failed on this scene): results within ``avoid_separation`` of one of them (metres and
+            radians, a grasp turned by pi about its approach axis counting as the same) are ranked
+            after all the others, with score 0, so the plan's best grasp is another one whenever
+            the optimiser found another.  The benchmark's MAP planner passes the round's failed
+            grasps with ``remember_failures=True``.
+        avoid_separation: (metres, radians) of ``avoid`` (default (0.02, 0.35)).
         n_success_samples: fresh prior samples for p(S = 1 | obs); None (default)
             reuses the ``n_prior`` initial draws, which are prior samples too.
         n_posterior_samples: posterior samples in total (0: none).
@@ -495,6 +547,7 @@ def plan_posterior(
     if posterior_sampler not in ("imh", "hmc"):
         raise ValueError(f"posterior_sampler must be 'imh' or 'hmc', got {posterior_sampler!r}")
     noise = _rank_noise(rank_noise, rank_samples)
+    avoid_T, avoid_sep = _check_avoid(avoid, avoid_separation)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
@@ -531,7 +584,8 @@ def plan_posterior(
         timing["optimise"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g)
+        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g,
+                                avoid_T, avoid_sep)
         timing["rank"] = time.perf_counter() - t
     check_finite(result.points, "the optimised grasps (a non-finite posterior value or gradient?)")
 
@@ -572,6 +626,8 @@ def plan_amortised(
     min_separation: tuple[float, float] = (0.01, 0.2),
     rank_noise: Sequence[float] | None = None,
     rank_samples: int = 16,
+    avoid: Sequence[np.ndarray] | np.ndarray | None = None,
+    avoid_separation: Sequence[float] = (0.02, 0.35),
     n_success_samples: int = 256,
     prior_starts: bool = True,
     extra_timing: dict[str, float] | None = None,
@@ -599,7 +655,8 @@ def plan_amortised(
         generator: the only randomness (the prior draws for p(S = 1 | obs)).
         n_cells, k, steps: cells proposed, starts kept, optimiser steps.
         method, step_sizes: of :func:`~bayesgrasp.inference.map.find_map` (``"adam"`` or ``"gd"``).
-        n_alternatives, min_separation, rank_noise, rank_samples: as in :func:`plan_posterior`.
+        n_alternatives, min_separation, rank_noise, rank_samples, avoid, avoid_separation: as in
+            :func:`plan_posterior`.
         n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
             estimate (success probabilities are then NaN; an unlabelled model's given rate is used
             without draws either way).
@@ -636,6 +693,7 @@ def plan_amortised(
     if method not in ("adam", "gd"):
         raise ValueError(f"method must be 'adam' or 'gd', got {method!r}")
     noise = _rank_noise(rank_noise, rank_samples)
+    avoid_T, avoid_sep = _check_avoid(avoid, avoid_separation)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
     g = torch_generator(generator)
@@ -690,7 +748,8 @@ def plan_amortised(
     timing["optimise"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g)
+    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g,
+                                avoid_T, avoid_sep)
     timing["rank"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
     return GraspPlan(grasps, result, candidate_values, success, None, None, timing, posterior.dof, posterior)
