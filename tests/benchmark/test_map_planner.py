@@ -175,24 +175,30 @@ def test_map6_fast_plans_through_its_head_and_refuses_another_model(model6, mode
 
 def test_remember_failures_moves_the_next_plan_off_the_failed_grasp(model6, thin_box_observation):
     from bayesgrasp.planning.planner import near_poses
+    from bayesgrasp.rng import torch_generator
 
     sep = (0.02, 0.35)
     plain = MAPPlanner(model6, seed=0, **TINY)
-    first = plain(thin_box_observation).best
+    free = plain(thin_box_observation)
+    first = free.best
     plain.report_outcome(first, False)  # without remember_failures an outcome changes nothing
     assert plain.failed == []
+    free_T = np.stack([g.T_world_grasp for g in free.grasps])
+    assert not near_poses(free_T, first.T_world_grasp[None], *sep).all()  # the plan holds another grasp to try
     memory = MAPPlanner(model6, seed=0, remember_failures=True, **TINY)
     assert np.array_equal(memory(thin_box_observation).best.T_world_grasp, first.T_world_grasp)  # nothing failed yet
     memory.report_outcome(first, True)
     assert memory.failed == []  # a success is not remembered
     memory.report_outcome(first, False)
+    memory.generator = torch_generator(0)  # the same optimisation as the first plan, with the failure remembered
     out = memory(thin_box_observation)
     T = np.stack([g.T_world_grasp for g in out.grasps])
     near = near_poses(T, first.T_world_grasp[None], *sep)
-    # The best grasp is away from the failed one; any result near it is ranked after all others, score 0.
-    assert not near[0] and (not near.any() or near[np.argmax(near):].all())
-    assert all(g.score == 0.0 for g, n in zip(out.grasps, near) if n)
-    assert len(memory.last_plan.grasps) == len(out.grasps)
+    # The best grasp is the free plan's best grasp away from the failed one; the results near it come last, score 0.
+    best_away = next(g for g, n in zip(free.grasps, near_poses(free_T, first.T_world_grasp[None], *sep)) if not n)
+    assert not near[0] and np.allclose(out.best.T_world_grasp, best_away.T_world_grasp)
+    assert not near.any() or near[np.argmax(near):].all()
+    assert all(g.score == 0.0 for g, n in zip(out.grasps, near) if n) and out.grasps[0].score == 1.0
     memory.reseed(0)  # a new round forgets
     assert memory.failed == []
     with pytest.raises(TypeError, match="remember_failures"):

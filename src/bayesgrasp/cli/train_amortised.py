@@ -81,12 +81,11 @@ def _teacher(model, scenes, folder: Path, args: argparse.Namespace, label: str) 
     import torch
 
     from bayesgrasp.models.checkpoint import atomic_write
+    from bayesgrasp.planning.amortised import model_fingerprint
     from bayesgrasp.planning.amortised_training import TeacherScene, teacher_scene
     from bayesgrasp.planning.observation import EmptyObservationError
     from bayesgrasp.planning.planner import prior_exhausted
     from bayesgrasp.planning.posterior import GraspPosterior
-
-    from bayesgrasp.planning.amortised import model_fingerprint
 
     folder.mkdir(parents=True, exist_ok=True)
     out: dict[int, object] = {}

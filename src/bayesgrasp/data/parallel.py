@@ -45,11 +45,12 @@ Backends:
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
 import re
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -358,21 +359,33 @@ def _update_summary(manifest: Manifest) -> None:
     }
 
 
-def _run_local(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene: int, folder: Path,
-               workers: int, landed: Callable[[ShardResult], None], proposal: Proposal) -> None:
+@contextlib.contextmanager
+def spawn_pool(workers: int) -> Iterator[cf.ProcessPoolExecutor]:
+    """A pool of ``workers`` spawned processes, each with one OpenMP / torch thread.
+
+    Spawned rather than forked (PyBullet and torch state are not fork-safe); ``OMP_NUM_THREADS=1``
+    is set while the workers start (they inherit it) and restored after.  Used by generation and
+    by :func:`bayesgrasp.data.relabel.relabel_dataset`.
+    """
     ctx = multiprocessing.get_context("spawn")
     env_threads = os.environ.get("OMP_NUM_THREADS")
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the spawned workers
     try:
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = [pool.submit(_local_task, cfg, seeds, grasps_per_scene, str(folder), proposal) for seeds in todo]
-            for fut in cf.as_completed(futures):
-                landed(fut.result())
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            yield pool
     finally:
         if env_threads is None:
             os.environ.pop("OMP_NUM_THREADS", None)
         else:
             os.environ["OMP_NUM_THREADS"] = env_threads
+
+
+def _run_local(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene: int, folder: Path,
+               workers: int, landed: Callable[[ShardResult], None], proposal: Proposal) -> None:
+    with spawn_pool(min(workers, len(todo))) as pool:
+        futures = [pool.submit(_local_task, cfg, seeds, grasps_per_scene, str(folder), proposal) for seeds in todo]
+        for fut in cf.as_completed(futures):
+            landed(fut.result())
 
 
 def _run_ray(cfg: dict[str, Any], todo: list[tuple[int, int]], grasps_per_scene: int, folder: Path,

@@ -34,6 +34,7 @@ reverse is impossible, since a grasp that touched and then held is not marked.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import copy
 import json
 import time
@@ -46,7 +47,7 @@ import numpy as np
 
 from bayesgrasp.data.generation import _gripper_spec, reason_names
 from bayesgrasp.data.lock import FolderLock
-from bayesgrasp.data.parallel import _update_summary
+from bayesgrasp.data.parallel import _update_summary, spawn_pool
 from bayesgrasp.data.storage import Manifest, ShardRecord, read_shard, write_shard
 
 __all__ = ["RelabelSummary", "relabel_config", "relabel_dataset", "relabel_shard_arrays"]
@@ -186,8 +187,8 @@ def relabel_dataset(source: str | Path, out: str | Path, *, workers: int = 1,
             rebuilds its shards' scenes and writes its shard files, the calling process keeps the
             manifest; the output is the same for any number of workers (each shard is replayed
             alone, from its scenes' seeds).
-        progress: ``callback(shard_name, shards_done, shards)`` after each shard (in the order they
-            finish with ``workers > 1``).
+        progress: ``callback(shard_name, shards_done, shards)`` for each shard already done, then after
+            each shard relabelled (in the order they finish with ``workers > 1``).
 
     Raises:
         FileNotFoundError: no manifest in ``source``.
@@ -214,8 +215,15 @@ def relabel_dataset(source: str | Path, out: str | Path, *, workers: int = 1,
     with FolderLock(out):
         manifest = Manifest.load_or_create(out, cfg)
         ordered = sorted(records.items(), key=lambda kv: kv[1].seeds)
-        todo = [name for name, _ in ordered if not manifest.finished(out, name, verify=True)]
-        seen = len(records) - len(todo)
+        todo: list[str] = []
+        seen = 0
+        for name, _ in ordered:
+            if manifest.finished(out, name, verify=True):
+                seen += 1
+                if progress is not None:
+                    progress(name, seen, len(records))
+            else:
+                todo.append(name)
 
         def landed(name: str, checksum: str, new_counts: dict[str, int], st: dict[str, Any]) -> None:
             nonlocal seen
@@ -231,14 +239,17 @@ def relabel_dataset(source: str | Path, out: str | Path, *, workers: int = 1,
             if progress is not None:
                 progress(name, seen, len(records))
 
-        if progress is not None and seen:
-            progress(ordered[0][0], seen, len(records))
         generation = cfg["generation"]
         if workers == 1 or len(todo) <= 1:
             for name in todo:
                 landed(*_relabel_shard_file(str(source), str(out), name, records[name].checksum, generation))
         else:
-            _relabel_in_workers(str(source), str(out), todo, records, generation, workers, landed)
+            with spawn_pool(min(workers, len(todo))) as pool:
+                futures = [pool.submit(_relabel_shard_file, str(source), str(out), name, records[name].checksum,
+                                       generation) for name in todo]
+                # a worker's error is raised here; a rerun redoes the shards not landed yet
+                for fut in cf.as_completed(futures):
+                    landed(*fut.result())
         manifest.save(out)
         totals = manifest.totals()
     done = len(todo)
@@ -249,37 +260,3 @@ def relabel_dataset(source: str | Path, out: str | Path, *, workers: int = 1,
                           wall_s=time.perf_counter() - t0,
                           reasons={r: totals.get(f"reason_{r}", 0) for r in names})
 
-
-def _relabel_in_workers(source: str, out: str, todo: list[str], records: dict[str, ShardRecord],
-                        generation: dict[str, Any], workers: int, landed: Callable[..., None]) -> None:
-    """``todo``'s shards relabelled by ``workers`` spawned processes, each landed as it finishes.
-
-    Spawned rather than forked (PyBullet and torch state are not fork-safe), one torch thread each.
-    A worker's error is raised here after the shards already finished are landed (a rerun resumes).
-    """
-    import concurrent.futures as cf
-    import multiprocessing
-    import os
-
-    ctx = multiprocessing.get_context("spawn")
-    env_threads = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the spawned workers
-    try:
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = [pool.submit(_relabel_shard_file, source, out, name, records[name].checksum, generation)
-                       for name in todo]
-            error: BaseException | None = None
-            for fut in cf.as_completed(futures):
-                try:
-                    result = fut.result()
-                except BaseException as err:  # keep landing the others, then raise the first
-                    error = error or err
-                    continue
-                landed(*result)
-            if error is not None:
-                raise error
-    finally:
-        if env_threads is None:
-            os.environ.pop("OMP_NUM_THREADS", None)
-        else:
-            os.environ["OMP_NUM_THREADS"] = env_threads

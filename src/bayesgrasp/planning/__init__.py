@@ -15,11 +15,9 @@ from bayesgrasp.planning.observation import EmptyObservationError, Observation
 from bayesgrasp.planning.planner import (
     GraspPlan,
     grasp_pose_workspace,
-    perturbed_poses,
     plan,
     plan_amortised,
     plan_posterior,
-    smoothed_log_ratio,
 )
 from bayesgrasp.planning.posterior import (
     GraspModel,
@@ -38,9 +36,7 @@ __all__ = [
     "Observation",
     "SuccessRateEstimate",
     "grasp_pose_workspace",
-    "perturbed_poses",
     "plan",
     "plan_amortised",
     "plan_posterior",
-    "smoothed_log_ratio",
 ]

@@ -52,14 +52,12 @@ import torch
 from bayesgrasp._checks import check_finite, trusted_values
 from bayesgrasp.distributions.mode_mixture import ModeMixtureProposal
 from bayesgrasp.distributions.occupancy_prior import PriorExhaustedError
-from bayesgrasp.geometry.transforms import check_transform
 from bayesgrasp.geometry.rotations import (
     quat_xyzw_angle,
-    quat_xyzw_multiply,
-    quat_xyzw_normalize,
     quat_xyzw_to_matrix,
     s1_to_top_down_quat_xyzw,
 )
+from bayesgrasp.geometry.transforms import check_transform
 from bayesgrasp.inference.diagnostics import effective_sample_size
 from bayesgrasp.inference.hmc import GeodesicHMC, HMCResult
 from bayesgrasp.inference.imh import IMHResult, independence_mh
@@ -87,8 +85,6 @@ __all__ = [
     "plan_amortised",
     "plan_posterior",
     "prior_exhausted",
-    "perturbed_poses",
-    "smoothed_log_ratio",
 ]
 
 
@@ -250,92 +246,6 @@ class _SupportOnly:
         return self.prior.sample(sample_shape, generator=generator)
 
 
-def perturbed_poses(h: torch.Tensor, n: int, position_scale: float, rotation_scale: float, *,
-                    generator: SeedLike) -> torch.Tensor:
-    """``n`` poses about each grasp of ``h``: the grasp itself, then ``n - 1`` jittered copies.
-
-    The jitter is shared by all grasps (common random numbers, so that two grasps are compared on
-    the same offsets): a world-frame position offset ~ N(0, ``position_scale``^2 I) and a rotation
-    about the grasp's own axes by a rotation vector ~ N(0, ``rotation_scale``^2 I) (6-DoF), or a
-    turn of the top-down angle ~ N(0, ``rotation_scale``^2) (4-DoF).
-
-    Args:
-        h: ``(K, D)`` grasps, D = 7 (x, y, z, qx, qy, qz, qw) or 5 (x, y, z, cos a, sin a).
-        n: poses per grasp (>= 1; 1 is the grasp alone).
-        position_scale, rotation_scale: standard deviations (m, rad), >= 0.
-        generator: seed or ``torch.Generator`` of the offsets.
-
-    Returns:
-        ``(K, n, D)``, ``[:, 0]`` equal to ``h``.
-    """
-    if h.ndim != 2 or h.shape[-1] not in (5, 7):
-        raise ValueError(f"h must have shape (K, 5) or (K, 7), got {tuple(h.shape)}")
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n must be an int >= 1, got {n!r}")
-    for name, v in (("position_scale", position_scale), ("rotation_scale", rotation_scale)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-    g = torch_generator(generator)
-    K, D = h.shape
-    d_pos = torch.randn(n, 3, generator=g, dtype=h.dtype) * float(position_scale)
-    d_pos[0] = 0.0
-    out = h.unsqueeze(1).expand(K, n, D).clone()
-    out[..., :3] = out[..., :3] + d_pos
-    if D == 7:
-        omega = torch.randn(n, 3, generator=g, dtype=h.dtype) * float(rotation_scale)
-        omega[0] = 0.0
-        angle = torch.linalg.vector_norm(omega, dim=-1, keepdim=True)
-        # sin(|w| / 2) w / |w|, written to stay finite (and exact) at w = 0
-        sinc = torch.where(angle > 1e-12, torch.sin(0.5 * angle) / angle.clamp_min(1e-12), torch.full_like(angle, 0.5))
-        dq = torch.cat([omega * sinc, torch.cos(0.5 * angle)], dim=-1)
-        out[..., 3:7] = quat_xyzw_normalize(quat_xyzw_multiply(out[..., 3:7], dq.expand(K, n, 4)))
-    else:
-        da = torch.randn(n, generator=g, dtype=h.dtype) * float(rotation_scale)
-        da[0] = 0.0
-        c, s_ = torch.cos(da), torch.sin(da)
-        x, y = out[..., 3].clone(), out[..., 4].clone()
-        out[..., 3], out[..., 4] = c * x - s_ * y, s_ * x + c * y
-    return out
-
-
-def smoothed_log_ratio(posterior: GraspPosterior, h: torch.Tensor, n: int, position_scale: float,
-                       rotation_scale: float, *, generator: SeedLike) -> torch.Tensor:
-    """log of the mean ratio over jittered copies of each grasp: ``log mean_j r(S = 1 | h_j, obs)``.
-
-    The ratio is p(S = 1 | h, obs) / p(S = 1 | obs), so this is the log of the success the model
-    expects when the hand lands within the jitter of :func:`perturbed_poses` around each grasp
-    (up to the scene's constant): a grasp on a narrow ridge of the classifier scores lower than
-    one on a plateau of the same height.
-
-    Args:
-        posterior: the grasp posterior of one observation.
-        h: ``(K, D)`` grasps on the posterior's manifold.
-        n, position_scale, rotation_scale, generator: see :func:`perturbed_poses`.
-
-    Returns:
-        ``(K,)``.
-    """
-    poses = perturbed_poses(h, n, position_scale, rotation_scale, generator=generator)
-    with torch.no_grad():
-        log_r = posterior.log_ratio_fn(poses.reshape(-1, h.shape[-1]), 1.0).reshape(h.shape[0], n)
-    return torch.logsumexp(log_r, dim=1) - math.log(n)
-
-
-def _rank_noise(rank_noise: Sequence[float] | None, rank_samples: int) -> tuple[float, float] | None:
-    """``rank_noise`` checked: None or (position m, rotation rad), both finite and >= 0."""
-    if isinstance(rank_samples, bool) or not isinstance(rank_samples, int) or rank_samples < 2:
-        raise ValueError(f"rank_samples must be an int >= 2, got {rank_samples!r}")
-    if rank_noise is None:
-        return None
-    try:
-        pos, rot = (float(v) for v in rank_noise)
-    except (TypeError, ValueError):
-        raise ValueError(f"rank_noise must be None or (position m, rotation rad), got {rank_noise!r}") from None
-    if not all(math.isfinite(v) and v >= 0 for v in (pos, rot)) or pos == rot == 0:
-        raise ValueError(f"rank_noise must hold two finite numbers >= 0, not both 0, got {rank_noise!r}")
-    return pos, rot
-
-
 def _check_avoid(avoid: Sequence[np.ndarray] | np.ndarray | None,
                  avoid_separation: Sequence[float]) -> tuple[np.ndarray | None, tuple[float, float]]:
     """``avoid`` as ``(M, 4, 4)`` world-frame poses (None when empty), ``avoid_separation`` checked."""
@@ -370,36 +280,20 @@ def near_poses(T_a: np.ndarray, T_b: np.ndarray, max_position: float, max_angle:
 
 
 def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: SuccessRateEstimate, n_alternatives: int,
-                   min_separation: tuple[float, float], rank_noise: tuple[float, float] | None = None,
-                   rank_samples: int = 16, generator: torch.Generator | None = None,
-                   avoid: np.ndarray | None = None, avoid_separation: tuple[float, float] = (0.02, 0.35)) -> list[Grasp]:
+                   min_separation: tuple[float, float], avoid: np.ndarray | None = None,
+                   avoid_separation: tuple[float, float] = (0.02, 0.35)) -> list[Grasp]:
     """The distinct ranked optimiser results as :class:`Grasp` objects (world frame, scores, probabilities).
 
-    With ``rank_noise`` the results are first re-ranked by their objective with the log ratio
-    replaced by :func:`smoothed_log_ratio` (``rank_samples`` poses each, from ``generator``), and
-    each grasp's ``score`` is that objective relative to the best one's.  With ``avoid``
-    (``(M, 4, 4)`` world-frame poses) the results within ``avoid_separation`` of one of them
-    (:func:`near_poses`) are moved after all the others, in their order, and their score is 0.
+    With ``avoid`` (``(M, 4, 4)`` world-frame poses) the results within ``avoid_separation`` of one
+    of them (:func:`near_poses`) are moved after all the others, in their order, with score 0.
     """
     points, values = result.points, result.values
-    if rank_noise is not None:
-        finite = torch.isfinite(values)
-        smoothed = torch.full_like(values, -math.inf)
-        if bool(finite.any()):
-            with torch.no_grad():
-                log_r = posterior.log_ratio_fn(points[finite], 1.0)
-            smooth = smoothed_log_ratio(posterior, points[finite], rank_samples, *rank_noise, generator=generator)
-            smoothed[finite] = values[finite] - log_r + smooth
-        order = torch.argsort(smoothed, descending=True, stable=True)
-        points, values, rank_values = points[order], values[order], smoothed[order]
-    else:
-        rank_values = values
+    demoted = torch.zeros(values.shape, dtype=torch.bool)
     if avoid is not None:
         T_world = posterior.T_world_workspace @ grasp_pose_workspace(points).numpy()
         near = torch.from_numpy(near_poses(T_world, avoid, *avoid_separation))
         order = torch.cat([torch.nonzero(~near).flatten(), torch.nonzero(near).flatten()])
-        points, values = points[order], values[order]
-        rank_values = torch.where(near[order], torch.tensor(-math.inf, dtype=rank_values.dtype), rank_values[order])
+        points, values, demoted = points[order], values[order], near[order]
     keep = _distinct(points, posterior.dof, *min_separation)[:n_alternatives]
     pts = points[keep]
     with torch.no_grad():
@@ -412,15 +306,15 @@ def _ranked_grasps(posterior: GraspPosterior, result: MAPResult, success: Succes
         if math.isfinite(success.success_rate) else None
     spread = members.std(dim=0, unbiased=False) if members is not None else torch.full((len(keep),), float("nan"))
     T_ws = grasp_pose_workspace(pts).numpy()
-    ranks = [float(rank_values[idx]) for idx in keep]
     values = [float(values[idx]) for idx in keep]
-    best = max((v for v in ranks if math.isfinite(v)), default=math.nan)
+    ranked = [math.isfinite(v) and not bool(demoted[idx]) for v, idx in zip(values, keep)]
+    best = max((v for v, r in zip(values, ranked) if r), default=math.nan)
     grasps = []
     for i, log_posterior in enumerate(values):
         grasps.append(Grasp(
             T_world_grasp=posterior.T_world_workspace @ T_ws[i],
             width=posterior.max_opening,
-            score=min(1.0, math.exp(ranks[i] - best)) if math.isfinite(ranks[i]) else 0.0,
+            score=min(1.0, math.exp(log_posterior - best)) if ranked[i] else 0.0,
             success_probability=float(p_succ[i]),
             success_probability_spread=float(spread[i]),
             h=pts[i].clone(),
@@ -452,8 +346,6 @@ def plan_posterior(
     normalize: bool = False,
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
-    rank_noise: Sequence[float] | None = None,
-    rank_samples: int = 16,
     avoid: Sequence[np.ndarray] | np.ndarray | None = None,
     avoid_separation: Sequence[float] = (0.02, 0.35),
     n_success_samples: int | None = None,
@@ -493,15 +385,6 @@ def plan_posterior(
         n_alternatives: grasps reported (distinct ones, best first).
         min_separation: (metres, radians): two results closer than both are
             the same grasp.
-        rank_noise: None (default: the results ranked by their objective) or (position m,
-            rotation rad): rank them by the objective with log r replaced by its smoothed value
-            over ``rank_samples`` jittered poses (:func:`smoothed_log_ratio`: the success the model
-            expects if the hand lands within that noise), which prefers plateaus to narrow peaks
-            of the classifier; each grasp's ``score`` is then that objective relative to the best
-            one's, while ``log_posterior`` / ``log_ratio`` stay the grasp's own.  The jitter is
-            drawn from ``generator`` after the optimisation.
-        rank_samples: poses per grasp for ``rank_noise`` (the grasp and ``rank_samples - 1``
-            jittered copies; default 16).
         avoid: None (default) or world-frame grasp poses ``(M, 4, 4)`` (e.g. the grasps that already
             failed on this scene): results within ``avoid_separation`` of one of them (metres and
             radians, a grasp turned by pi about its approach axis counting as the same) are ranked
@@ -546,7 +429,6 @@ def plan_posterior(
         prior_weight = 0.0
     if posterior_sampler not in ("imh", "hmc"):
         raise ValueError(f"posterior_sampler must be 'imh' or 'hmc', got {posterior_sampler!r}")
-    noise = _rank_noise(rank_noise, rank_samples)
     avoid_T, avoid_sep = _check_avoid(avoid, avoid_separation)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
@@ -583,10 +465,7 @@ def plan_posterior(
             else find_map(post, init, method="cg", steps=steps)
         timing["optimise"] = time.perf_counter() - t
 
-        t = time.perf_counter()
-        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g,
-                                avoid_T, avoid_sep)
-        timing["rank"] = time.perf_counter() - t
+        grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, avoid_T, avoid_sep)
     check_finite(result.points, "the optimised grasps (a non-finite posterior value or gradient?)")
 
     samples = hmc_result = imh_result = None
@@ -624,8 +503,6 @@ def plan_amortised(
     step_sizes: float | Sequence[float] | None = None,
     n_alternatives: int = 5,
     min_separation: tuple[float, float] = (0.01, 0.2),
-    rank_noise: Sequence[float] | None = None,
-    rank_samples: int = 16,
     avoid: Sequence[np.ndarray] | np.ndarray | None = None,
     avoid_separation: Sequence[float] = (0.02, 0.35),
     n_success_samples: int = 256,
@@ -655,8 +532,7 @@ def plan_amortised(
         generator: the only randomness (the prior draws for p(S = 1 | obs)).
         n_cells, k, steps: cells proposed, starts kept, optimiser steps.
         method, step_sizes: of :func:`~bayesgrasp.inference.map.find_map` (``"adam"`` or ``"gd"``).
-        n_alternatives, min_separation, rank_noise, rank_samples, avoid, avoid_separation: as in
-            :func:`plan_posterior`.
+        n_alternatives, min_separation, avoid, avoid_separation: as in :func:`plan_posterior`.
         n_success_samples: fresh prior draws for p(S = 1 | obs) (labelled ratios); 0 skips the
             estimate (success probabilities are then NaN; an unlabelled model's given rate is used
             without draws either way).
@@ -692,7 +568,6 @@ def plan_amortised(
         raise ValueError("n_success_samples must be 0 or >= 2")
     if method not in ("adam", "gd"):
         raise ValueError(f"method must be 'adam' or 'gd', got {method!r}")
-    noise = _rank_noise(rank_noise, rank_samples)
     avoid_T, avoid_sep = _check_avoid(avoid, avoid_separation)
     t_total = time.perf_counter()
     timing: dict[str, float] = dict(extra_timing or {})
@@ -747,10 +622,7 @@ def plan_amortised(
     result = find_map(post, init, method=method, steps=steps, step_sizes=step_sizes)
     timing["optimise"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, noise, rank_samples, g,
-                                avoid_T, avoid_sep)
-    timing["rank"] = time.perf_counter() - t
+    grasps = _ranked_grasps(posterior, result, success, n_alternatives, min_separation, avoid_T, avoid_sep)
     timing["total"] = time.perf_counter() - t_total + timing.get("posterior", 0.0)
     return GraspPlan(grasps, result, candidate_values, success, None, None, timing, posterior.dof, posterior)
 
