@@ -299,3 +299,68 @@ def test_antipodal_falls_back_to_the_surface_proposal_and_checks_its_arguments()
             AntipodalProposal(**bad)
     with pytest.raises(ValueError, match="needs a ProposalContext"):
         prop.sample(3, 0)
+
+
+def test_top_down_antipodal_density_matches_its_sampler(mass_in_box) -> None:
+    from bayesgrasp.data.proposals import TopDownAntipodalProposal
+
+    prop = TopDownAntipodalProposal(sigma=0.02, kappa=3.0, n_samples=60)
+    ctx = _box_context()
+    assert prop.anchors(ctx) is not None
+    lo = torch.tensor([0.08, 0.08, 0.06], dtype=torch.float64)
+    hi = torch.tensor([0.22, 0.22, 0.20], dtype=torch.float64)
+    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=4)
+    assert 0.5 < p_box < 0.999
+    assert abs(est - p_box) < 4 * se, (est, p_box)
+
+
+def test_top_down_antipodal_grasps_come_from_above_and_close_across_the_box() -> None:
+    from bayesgrasp.data.proposals import TopDownAntipodalProposal
+    from bayesgrasp.geometry.rotations import top_down_angle_to_quat_xyzw
+
+    prop = TopDownAntipodalProposal(n_samples=80)
+    ctx = _box_context()
+    X, A = prop.anchors(ctx)
+    assert X.shape[0] == A.shape[0] > 10
+    # The box's sides are vertical: every anchor closes horizontally across x (4 cm) or y (6 cm),
+    # its palm above the box top (z = 0.12) less the 5 cm fingers.
+    closing = torch.stack([torch.sin(A), -torch.cos(A)], dim=-1)
+    assert float(torch.maximum(closing[:, 0].abs(), closing[:, 1].abs()).min()) > 0.97
+    assert float(X[:, 2].min()) > 0.12 - 0.05 - 0.01
+    b = prop.sample(2000, 4, ctx)
+    assert prop.dof == 4 and b.angle is not None and b.h.shape == (2000, 4)
+    torch.testing.assert_close(b.quat_xyzw, top_down_angle_to_quat_xyzw(b.angle))
+    assert float(torch.quantile(torch.cdist(b.position, X).min(dim=1).values, 0.99)) < 0.025
+    # The hand is symmetric under a half turn, and so is the density.
+    h = b.h[:100]
+    turned = torch.cat([h[:, :3], torch.remainder(h[:, 3:] + 2 * math.pi, 2 * math.pi) - math.pi], -1)
+    torch.testing.assert_close(prop.log_prob(h, ctx), prop.log_prob(turned, ctx))
+    torch.testing.assert_close(b.log_q, prop.log_prob(b.h, ctx))
+
+
+def test_top_down_antipodal_keeps_only_near_vertical_approaches_and_falls_back() -> None:
+    from bayesgrasp.data.proposals import TopDownAntipodalProposal, TopDownSurfaceProposal
+
+    # A box lying at 45 degrees: its faces' pairs close along tilted axes, none within 5 degrees.
+    c = math.cos(math.pi / 4)
+    g = torch.Generator().manual_seed(1)
+    pts, nrm = [], []
+    for s in (-1.0, 1.0):
+        u = torch.rand(800, 2, generator=g, dtype=torch.float64)
+        n = torch.tensor([s * c, 0.0, s * c], dtype=torch.float64)
+        t1 = torch.tensor([-c, 0.0, c], dtype=torch.float64)
+        t2 = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+        p = torch.tensor([0.15, 0.15, 0.12]) + 0.02 * n + (u[:, :1] - 0.5) * 0.05 * t1 + (u[:, 1:] - 0.5) * 0.05 * t2
+        pts.append(p)
+        nrm.append(n.expand(800, 3))
+    tilted = ProposalContext(torch.cat(pts), torch.cat(nrm))
+    assert TopDownAntipodalProposal(n_samples=80, max_tilt=math.radians(60.0)).anchors(tilted) is not None
+    prop = build_proposal({"type": "top_down_antipodal", "max_tilt": math.radians(5.0), "n_samples": 80,
+                           "name": "tda"})
+    assert isinstance(prop, TopDownAntipodalProposal) and prop.name == "tda"
+    assert prop.anchors(tilted) is None
+    b = prop.sample(50, 1, tilted)
+    torch.testing.assert_close(b.log_q, TopDownSurfaceProposal().log_prob(b.h, tilted))
+    for bad in ({"sigma": 0.0}, {"kappa": -1.0}, {"max_tilt": 2.0}, {"n_samples": 0}, {"search_seed": -1}):
+        with pytest.raises(ValueError):
+            TopDownAntipodalProposal(**bad)

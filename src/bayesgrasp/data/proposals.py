@@ -79,6 +79,7 @@ __all__ = [
     "ProposalBuilder",
     "ProposalContext",
     "SurfaceNormalProposal",
+    "TopDownAntipodalProposal",
     "TopDownProposal",
     "TopDownSurfaceProposal",
     "build_proposal",
@@ -678,13 +679,136 @@ class TopDownSurfaceProposal(Proposal):
         return torch.cat(out)
 
 
+class TopDownAntipodalProposal(Proposal):
+    """4-DoF kernels around the antipodal heuristic's grasps straightened to top-down, with an exact density.
+
+    The top-down counterpart of :class:`AntipodalProposal`.  The antipodal search
+    (:func:`~bayesgrasp.perception.antipodal.antipodal_poses`, the approach as close to
+    straight down as the contact pair allows, no extra tilts) runs once per context; a
+    pose whose approach is within ``max_tilt`` of world -z becomes a top-down anchor
+    ``(x_k, a_k)``: its closing axis projected on the table plane gives the angle (for
+    ``R = Rz(a) Rx(pi)`` the closing axis is ``(sin a, -cos a, 0)``), and the point
+    midway between its fingertips is kept, so the palm moves by at most
+    ``finger_depth * sin(max_tilt)`` sideways.  Then
+
+        q(x, a) = (1 / K) sum_k N_3(x; x_k, sigma^2 I) (PS(a; a_k, kappa) + PS(a; a_k + pi, kappa)) / 2
+
+    with PS the power-spherical density on S^1 (arc length), symmetric under a half turn
+    as the two-finger hand is (``kappa`` 100: about 8 degrees std).  Without anchors it
+    falls back to :class:`TopDownSurfaceProposal` (its defaults), so ``q > 0``
+    everywhere on R^3 x S^1.
+
+    Args:
+        sigma: position kernel std (m).
+        kappa: power-spherical concentration on S^1.
+        max_tilt: largest approach tilt (rad) of a heuristic pose kept as an anchor.
+        n_samples: contact points the search samples.
+        max_points: the search's cloud is subsampled to this many points.
+        search_seed: the search's seed.
+        name: recorded in every row it proposes.
+    """
+
+    dof = 4
+    needs_context = True
+
+    def __init__(self, *, sigma: float = 0.005, kappa: float = 100.0, max_tilt: float = math.radians(20.0),
+                 n_samples: int = 300, max_points: int = 12000, search_seed: int = 0,
+                 name: str = "top_down_antipodal") -> None:
+        for k, v in (("sigma", sigma), ("kappa", kappa), ("max_tilt", max_tilt)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be finite and > 0, got {v!r}")
+        if max_tilt >= math.pi / 2:
+            raise ValueError(f"max_tilt must be below pi / 2, got {max_tilt!r}")
+        for k, v in (("n_samples", n_samples), ("max_points", max_points)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
+        if isinstance(search_seed, bool) or not isinstance(search_seed, int) or search_seed < 0:
+            raise ValueError(f"search_seed must be an integer >= 0, got {search_seed!r}")
+        self.sigma, self.kappa, self.max_tilt = float(sigma), float(kappa), float(max_tilt)
+        self.n_samples, self.max_points, self.search_seed = n_samples, max_points, search_seed
+        self.name = name
+        self._fallback = TopDownSurfaceProposal(name=name)
+        self._cache: tuple[ProposalContext, tuple[torch.Tensor, torch.Tensor] | None] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_cache"] = None
+        return state
+
+    def anchors(self, context: ProposalContext | None) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Top-down anchors: positions (K, 3) and angles (K,) float64; None when the search keeps none."""
+        from bayesgrasp.perception.antipodal import HandGeometry, antipodal_poses
+
+        ctx = self._context(context)
+        if self._cache is not None and self._cache[0] is ctx:
+            return self._cache[1]
+        poses = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=self.search_seed,
+                                n_samples=self.n_samples, max_points=self.max_points, tilts=(0.0,))
+        out = None
+        if len(poses):
+            q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
+            R = quat_xyzw_to_matrix(q / q.norm(dim=-1, keepdim=True))
+            y, z = R[..., 1], R[..., 2]
+            keep = -z[:, 2] >= math.cos(self.max_tilt)
+            if bool(keep.any()):
+                depth = HandGeometry().finger_depth
+                tips = torch.as_tensor(poses.position, dtype=torch.float64)[keep] + depth * z[keep]
+                x = tips.clone()
+                x[:, 2] += depth  # palm straight above the fingertips' midpoint
+                angle = torch.atan2(y[keep, 0], -y[keep, 1])
+                out = (x, angle)
+        self._cache = (ctx, out)
+        return out
+
+    def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
+        n = check_count(n)
+        anchors = self.anchors(context)
+        if anchors is None:
+            return self._fallback.sample(n, generator, context)
+        g = torch_generator(generator)
+        X, A = anchors
+        k = torch.randint(X.shape[0], (n,), generator=g)
+        x = X[k] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        half = torch.randint(2, (n,), generator=g).to(torch.float64) * math.pi
+        if n:
+            mu = torch.stack([torch.cos(A[k] + half), torch.sin(A[k] + half)], dim=-1)
+            s = PowerSpherical(mu, torch.full((n,), self.kappa, dtype=torch.float64)).sample((), generator=g)
+            angle = torch.atan2(s[:, 1], s[:, 0])
+        else:
+            angle = torch.zeros(0, dtype=torch.float64)
+        h = torch.cat([x, angle.unsqueeze(-1)], dim=-1)
+        return GraspBatch(x, top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
+
+    def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
+        h = self._check_h(h)
+        anchors = self.anchors(context)
+        if anchors is None:
+            return self._fallback.log_prob(h, context)
+        X, A = anchors
+        kappa = torch.tensor(self.kappa, dtype=torch.float64)
+        log_c = power_spherical_log_normalizer(kappa, 2)
+        s = self.sigma
+        out = []
+        for a in range(0, h.shape[0], 512):
+            d2 = ((h[a:a + 512, None, :3] - X[None, :, :]) ** 2).sum(-1)  # (c, K)
+            log_pos = -d2 / (2 * s * s) - 1.5 * math.log(2 * math.pi * s * s)
+            cos = torch.cos(h[a:a + 512, 3:4] - A[None, :]).clamp(-1.0, 1.0)  # (c, K)
+            # Both half turns: (1 + cos)^kappa + (1 - cos)^kappa, halved.
+            log_rot = torch.logaddexp(kappa * torch.log1p(cos), kappa * torch.log1p(-cos)) - math.log(2.0) - log_c
+            out.append(torch.logsumexp(log_pos + log_rot, dim=-1) - math.log(X.shape[0]))
+        if not out:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.cat(out)
+
+
 def top_down_angle(quat_xyzw: torch.Tensor) -> torch.Tensor:
     """The S^1 angle (n,) of top-down grasp quaternions (n, 4)."""
     return quat_xyzw_to_top_down_angle(quat_xyzw)
 
 
 #: Proposal types :func:`build_proposal` builds by itself.
-DATA_PROPOSAL_TYPES = ("uniform", "top_down", "surface", "antipodal", "top_down_surface", "mixture")
+DATA_PROPOSAL_TYPES = ("uniform", "top_down", "surface", "antipodal", "top_down_surface", "top_down_antipodal",
+                       "mixture")
 
 
 class ProposalBuilder(Protocol):
@@ -701,6 +825,7 @@ def build_proposal(spec: Mapping[str, Any], builders: Mapping[str, ProposalBuild
     ``{"type": "surface", "kappa", "sigma", "standoff_min", "standoff_max", "max_points"}``,
     ``{"type": "antipodal", "sigma", "kappa", "n_samples", "max_points", "search_seed"}`` (6-DoF),
     ``{"type": "top_down_surface", "sigma", "standoff_min", "standoff_max", "min_normal_z"}`` (4-DoF),
+    ``{"type": "top_down_antipodal", "sigma", "kappa", "max_tilt", "n_samples", "max_points", "search_seed"}`` (4-DoF),
     ``{"type": "mixture", "components": [spec, ...], "weights": [..]}``; any spec may add ``"name"``.
 
     Args:
@@ -732,6 +857,9 @@ def build_proposal(spec: Mapping[str, Any], builders: Mapping[str, ProposalBuild
         spec = {}
     elif kind == "top_down_surface":
         out = TopDownSurfaceProposal(**spec, **kw)
+        spec = {}
+    elif kind == "top_down_antipodal":
+        out = TopDownAntipodalProposal(**spec, **kw)
         spec = {}
     elif kind == "mixture":
         comps = [build_proposal(c, builders) for c in spec.pop("components", [])]
