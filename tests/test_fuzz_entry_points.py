@@ -476,7 +476,7 @@ def test_fuzz_plan_amortised_options(model4, amortised4, options):
 
 @pytest.fixture(scope="module")
 def amortised4():
-    return models.load_amortised_head("amortised4_default")
+    return models.load_amortised_head("amortised4_r9")
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -501,7 +501,7 @@ def checkpoint_sources(tmp_path_factory):
     checkpoint.save(_tiny_grasp_model(), tiny)
     shipped = root / "shipped"
     for ext in (".pt", ".json"):
-        shutil.copy(models.default_grasp_stem(4).with_name("grasp4_default" + ext), shipped.with_name("shipped" + ext))
+        shutil.copy(models.default_grasp_stem(4).with_name("grasp4_r9" + ext), shipped.with_name("shipped" + ext))
     return {"tiny": tiny, "shipped": shipped}
 
 

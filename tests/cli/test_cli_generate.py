@@ -123,7 +123,7 @@ def test_set_and_posterior_of_reach_the_dataset_config(tmp_path, capsys) -> None
     assert out["proposal"]["weights"] == [0.3, 0.7] and comps[0]["type"] == "occupancy_prior"
     post = comps[1]
     assert post["type"] == "posterior" and post["n_candidates"] == 256 and post["n_normalizer"] == 512
-    assert post["model"] == str((resources.files("bayesgrasp.models") / "grasp4_default"))
+    assert post["model"] == str((resources.files("bayesgrasp.models") / "grasp4_r9"))
     assert out["lift"]["fast"] is True
     code = main(["generate", "--config", "grasp4_vgn_packed", "--out", str(tmp_path / "d"), "--scenes", "1",
                  "--grasps-per-scene", "1", "--set", "lift.fst=true"])

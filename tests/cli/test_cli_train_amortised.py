@@ -41,7 +41,7 @@ def test_train_amortised_writes_a_head_of_its_teacher_and_resumes(tmp_path, caps
     assert main(args + ["--out", str(out), "--steps", "3", "--batch-size", "2"]) == 0
     assert [f.stat().st_mtime_ns for f in files] == stamps  # the teacher stage resumed: nothing recomputed
     head = models.load_amortised_head(out)
-    assert head.dof == 4 and head.grid == (4, 4, 3) and head.teacher_name == "grasp4_default"
+    assert head.dof == 4 and head.grid == (4, 4, 3) and head.teacher_name == "grasp4_r9"
     head.check_model(models.load_default_grasp_model(4))
     report = json.loads((tmp_path / "head4.train.json").read_text())
     assert report["train_scenes"] == 2 and report["val"]["n"] == 1

@@ -38,7 +38,7 @@ def test_every_shipped_json_carries_its_pinned_checksum() -> None:
         assert meta["format_version"] == checkpoint.FORMAT_VERSION
         assert meta["checksum"] == pin == models.pinned_checksum(models.MODELS_DIR / f"{name}.json")
         assert meta["sha256"] == hashlib.sha256((models.MODELS_DIR / f"{name}.pt").read_bytes()).hexdigest()
-    assert models.DEFAULT_GRASP_NAME == {4: "grasp4_default", 6: "grasp6_r7p"}
+    assert models.DEFAULT_GRASP_NAME == {4: "grasp4_r9", 6: "grasp6_r7p"}
     assert models.DEFAULT_GRASP_CHECKSUM == {dof: models.SHIPPED_CHECKSUMS[name]
                                              for dof, name in models.DEFAULT_GRASP_NAME.items()}
     assert models.DEFAULT_OCCUPANCY_CHECKSUM == models.SHIPPED_CHECKSUMS["occupancy_default"]
@@ -48,7 +48,7 @@ def test_every_shipped_json_carries_its_pinned_checksum() -> None:
 
 def test_an_edited_copy_of_a_shipped_grasp_model_is_refused(tmp_path) -> None:
     # The reproduction: a copy with a 0.5 m opening and a 20 cm fingertip offset.
-    stem = _copy("grasp4_default", tmp_path)
+    stem = _copy("grasp4_r0", tmp_path)
     js = stem.with_suffix(".json")
     meta = json.loads(js.read_text())
     assert (meta["config"]["max_opening"], meta["config"]["fingertip_offset"]) == (0.08, 0.05)
@@ -58,21 +58,21 @@ def test_an_edited_copy_of_a_shipped_grasp_model_is_refused(tmp_path) -> None:
         models.load_grasp_model(4, stem)
     assert str(js) in str(err.value)
     # An untouched copy loads, with the shipped values.
-    stem = _copy("grasp4_default", tmp_path)
+    stem = _copy("grasp4_r0", tmp_path)
     assert models.load_grasp_model(4, stem).max_opening == 0.08
 
 
 def test_a_consistently_reforged_shipped_json_fails_the_pin(tmp_path, monkeypatch) -> None:
     # A JSON edited and re-checksummed (so it passes its own check) is still not the shipped file.
-    stem = _copy("grasp4_default", tmp_path)
+    stem = _copy("grasp4_r9", tmp_path)  # the 4-DoF default
     _forge(stem.with_suffix(".json"), max_opening=0.5)
     assert checkpoint.load(stem).max_opening == 0.5  # outside the models folder: only its own checksum
     monkeypatch.setattr(models, "MODELS_DIR", tmp_path)
-    monkeypatch.setattr(models, "default_grasp_stem", lambda dof: tmp_path / f"grasp{dof}_default")
-    with pytest.raises(CheckpointError, match=r"grasp4_default\.json has checksum .*bayesgrasp pins"):
+    monkeypatch.setattr(models, "default_grasp_stem", lambda dof: tmp_path / models.DEFAULT_GRASP_NAME[dof])
+    with pytest.raises(CheckpointError, match=r"grasp4_r9\.json has checksum .*bayesgrasp pins"):
         models.load_default_grasp_model(4)
     # checkpoint.load itself holds a checkpoint in the models folder to its pin (e.g. the segmenter's loader)
-    with pytest.raises(CheckpointError, match=r"grasp4_default\.json records checksum .*pins"):
+    with pytest.raises(CheckpointError, match=r"grasp4_r9\.json records checksum .*pins"):
         checkpoint.load(stem)
 
 
@@ -131,3 +131,20 @@ def test_shipped_classifier_model_carries_its_approach_prior_and_calibrators() -
     meta = json.loads((models.MODELS_DIR / "grasp6_r3.json").read_text())
     assert meta["checksum"] == models.SHIPPED_CHECKSUMS["grasp6_r3"]
     assert meta["config"]["approach_kappa"] == 2.0
+
+
+def test_shipped_4dof_models_load_by_name_and_the_generic_name_means_the_default() -> None:
+    # grasp4_r9 is the 4-DoF default since docs/BENCHMARKS.md 11.22; the first model's file was grasp4_default,
+    # a name that now means the default, as grasp6_default does; the first model stays loadable as grasp4_r0
+    m = models.load_grasp_model(4, "grasp4_r9")
+    old = models.load_grasp_model(4, "grasp4_r0")
+    generic = models.load_grasp_model(4, "grasp4_default")
+    assert models.default_grasp_stem(4) == models.MODELS_DIR / "grasp4_r9"
+    assert not (models.MODELS_DIR / "grasp4_default.json").exists()
+    same = lambda a, b: a.state_dict().keys() == b.state_dict().keys() and all(  # noqa: E731
+        torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert same(generic, m) and not same(old, m)
+    # the new default plans its optimised grasps through its own optimum calibrator; the first one had a general map
+    assert m.optimum_calibrator is not None and old.calibrator is not None
+    assert models.SHIPPED_AMORTISED_HEADS["amortised4_r9"] == "grasp4_r9"
+    assert models.SHIPPED_AMORTISED_HEADS["amortised4_r0"] == "grasp4_r0"

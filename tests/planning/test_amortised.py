@@ -220,7 +220,7 @@ def held_out_observation():
 
 
 @pytest.mark.parametrize("dof, teacher, name, other", [(6, "grasp6_r7p", "amortised6_r7p", "grasp6_r7"),
-                                                       (4, None, "amortised4_default", None)])
+                                                       (4, "grasp4_r9", "amortised4_r9", "grasp4_r0")])
 def test_shipped_head_matches_its_teacher_on_a_held_out_observation(held_out_observation, dof, teacher, name, other):
     model = models.load_grasp_model(dof, teacher)
     head = models.load_amortised_head(name)

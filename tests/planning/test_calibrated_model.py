@@ -74,7 +74,7 @@ def test_without_a_calibrator_nothing_changes():
     assert post._calibrated(p) is p
     # the shipped models carry an isotonic map each, fitted on held-out simulated grasps
     # (models/README.md), under their pinned checksums
-    for name in ("grasp4_default", "grasp6_r0", "grasp6_r1"):
+    for name in ("grasp4_r0", "grasp6_r0", "grasp6_r1"):
         meta = checkpoint.read_metadata(MODELS / name)
         assert meta["class"] == "GraspModel"
         assert meta["config"]["calibrator"]["kind"] == "isotonic" and meta["config"]["calibrator"]["n_fit"] >= 500

@@ -30,8 +30,8 @@ BEFORE = {
 
 
 def recorded_model(dof: int):
-    """The model the values were recorded with: the 6-DoF default of that time is ``grasp6_r0`` now."""
-    return load_grasp_model(6, "grasp6_r0") if dof == 6 else load_default_grasp_model(4)
+    """The model the values were recorded with: the defaults of that time are ``grasp6_r0`` and ``grasp4_r0`` now."""
+    return load_grasp_model(6, "grasp6_r0") if dof == 6 else load_grasp_model(4, "grasp4_r0")
 
 
 def cloud() -> np.ndarray:

@@ -98,7 +98,7 @@ def load_default_occupancy() -> nn.Module:
     return net.eval()
 
 
-DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_default", 6: "grasp6_r7p"}
+DEFAULT_GRASP_NAME: dict[int, str] = {4: "grasp4_r9", 6: "grasp6_r7p"}
 """Name (stem in :data:`MODELS_DIR`) of the default grasp model per DoF.  The 6-DoF default is
 ``grasp6_r7p`` (issue 13's product model: the ten members of ``grasp6_r7`` and ``grasp6_r7c``, combined by the
 mean of their log probabilities, so it plans with the geometric mean of the strict and the benchmark's labels;
@@ -107,10 +107,14 @@ benchmark rounds and beat it on the same 500 pile rounds (docs/BENCHMARKS.md sec
 defaults stay shipped by name: ``grasp6_r7`` (the default of 11.18-11.19), ``grasp6_r5`` (the default of
 11.16-11.17, the proposal of round 7's data), ``grasp6_r3`` (the default of 11.13-11.15), ``grasp6_r1`` (the
 proposal of the round-2 data; the default until 11.13) and ``grasp6_r0`` (it was ``grasp6_default``; the
-proposal of the round-1 data and the plan-equivalence test need it)."""
+proposal of the round-1 data and the plan-equivalence test need it).  The 4-DoF default is ``grasp4_r9``
+(issue 13's first 4-DoF model on the standard training objects: the success classifier through ``grasp6_r7``'s
+occupancy encoder on 46,300 top-down lift tests, with its own optimum calibrator), which beat the first 4-DoF model
+(``random_urdfs``, the earlier lift test; shipped by name as ``grasp4_r0``, its file was ``grasp4_default``, a name
+that now means the default) on the same held-out benchmark rounds (docs/BENCHMARKS.md section 11.22)."""
 
 DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
-    4: "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
+    4: "7de2557f81bccc3515b389336ea171bae06c3bfbb4afb8014bfb7699f5bda888",
     6: "427cc9384f9b05902936c2667293eeda6921388993cb0859205342627e16e5e1",
 }
 """Checksum of the default grasp model's JSON per DoF (:data:`DEFAULT_GRASP_NAME`): class, config (``max_opening``,
@@ -118,7 +122,12 @@ DEFAULT_GRASP_CHECKSUM: dict[int, str] = {
 weights' sha256, so an edited planning parameter is refused like a changed weight."""
 
 SHIPPED_CHECKSUMS: dict[str, str] = {
-    "grasp4_default": DEFAULT_GRASP_CHECKSUM[4],
+    # The first 4-DoF model (``random_urdfs``, the earlier lift test; it was ``grasp4_default``), the 4-DoF default
+    # until docs/BENCHMARKS.md 11.22.
+    "grasp4_r0": "73c735240984fa98dd51ea4608cf80cd190b59e0ba1ac72d1f86706c9f163142",
+    # Issue 13's 4-DoF model on the standard training objects (top-down antipodal proposals, the faithful lift
+    # test, ``grasp6_r7``'s encoder) with its optimum calibrator: the 4-DoF default since docs/BENCHMARKS.md 11.22.
+    "grasp4_r9": DEFAULT_GRASP_CHECKSUM[4],
     # The first 6-DoF model (``random_urdfs``, the old lift test), the default until issue 13's round 1.
     "grasp6_r0": "d0a10c70d2ff8e94adc55a73f90115ed66f14d17d8f8bf88cca7715fd5412ac1",
     "occupancy_default": DEFAULT_OCCUPANCY_CHECKSUM,
@@ -150,12 +159,13 @@ SHIPPED_CHECKSUMS: dict[str, str] = {
     "grasp6_r7p": DEFAULT_GRASP_CHECKSUM[6],
     # Issue 16's amortised MAP heads (``load_amortised_head(name)``), each refusing any grasp model but its teacher.
     "amortised6_r1": "bf8db3ce236ee60c14f10da08bb64446a6bbdf2831e9082980639e7218c39a38",
-    "amortised4_default": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
+    "amortised4_r0": "3c68a197e051f917ba688a38d93862065821ec7dd9eb397d12a4f6dc08ae38cb",
     "amortised6_r3": "7606cc0d51c81c1d0ac1659ff80f9a88a976920d20a24f7fc2bfb14b40c252ba",
     "amortised6_r5": "0f00e0e4c55e67bab9666707c2599b5551b81fd556b4112337ea6a2ee5ed32bd",
     "amortised6_r7": "09b42a2fa72d41c05e774072f82ef15f4a757a3f6f2a82bd35815072c6559043",
     "amortised6_r7c": "caba35d0666d610983894c72b340d5f7c721c02269da7e2a4fba237b0c33549d",
     "amortised6_r7p": "e783a6a972398c430ed0faf6222e31ca443a33d3fdb0cac7f8b631a73f3b04ae",
+    "amortised4_r9": "8179b0ebbb446d924a7bd2fad0b7ae526a7f151fa543f6b3f358ba66e2295300",
 }
 """Stem name -> pinned ``checksum`` of every checkpoint shipped in :data:`MODELS_DIR`."""
 
@@ -207,10 +217,10 @@ def _verify_shipped(stem: Path, weights_sha256: str, checksum: str) -> None:
 
 
 DEFAULT_GRASP_SHA256: dict[int, str] = {
-    4: "d489f62d3efc2837dc120f098ea50b97dcdc67b25893399265e90fcadcbf63b6",
+    4: "c769112edf962a7896d9f395452f058528320e90b3affab7dfd37c253dc592ea",
     6: "0cb01c826add8c4ef26532b9038ff9abd8f6b559ceb9e57b8fc58827366a0005",
 }
-"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_default.pt``, ``grasp6_r7p.pt``) (the trained GraspModel: occupancy
+"""sha256 of the default grasp model's ``.pt`` per DoF (``grasp4_r9.pt``, ``grasp6_r7p.pt``) (the trained GraspModel: occupancy
 network + ratio ensemble); see ``models/README.md`` for the commands that made them."""
 
 
@@ -352,12 +362,13 @@ def load_default_scene6_model() -> nn.Module:
 
 SHIPPED_AMORTISED_HEADS: dict[str, str] = {
     "amortised6_r1": "grasp6_r1",
-    "amortised4_default": "grasp4_default",
+    "amortised4_r0": "grasp4_r0",
     "amortised6_r3": "grasp6_r3",
     "amortised6_r5": "grasp6_r5",
     "amortised6_r7": "grasp6_r7",
     "amortised6_r7c": "grasp6_r7c",
     "amortised6_r7p": "grasp6_r7p",
+    "amortised4_r9": "grasp4_r9",
 }
 """Shipped amortised MAP heads (``bayesgrasp.planning.amortised.AmortisedHead``): stem name -> the
 shipped grasp model it was distilled from (each head also records that model's fingerprint and
