@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -407,7 +407,82 @@ class SurfaceNormalProposal(Proposal):
         return torch.cat(out)
 
 
-class AntipodalProposal(Proposal):
+class _AntipodalAnchored(Proposal):
+    """What the two antipodal proposals share: their arguments' checks, the search, its cache per context.
+
+    A subclass turns the search's poses into its anchors (``_anchors_from``) and defines its kernels on them.
+    """
+
+    needs_context = True
+
+    def __init__(self, *, sigma: float, kappa: float, n_samples: int, max_points: int, search_seed: int,
+                 name: str, fallback: Proposal, tilts: tuple[float, ...] | None = None) -> None:
+        for k, v in (("sigma", sigma), ("kappa", kappa)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be finite and > 0, got {v!r}")
+        for k, v in (("n_samples", n_samples), ("max_points", max_points)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
+        if isinstance(search_seed, bool) or not isinstance(search_seed, int) or search_seed < 0:
+            raise ValueError(f"search_seed must be an integer >= 0, got {search_seed!r}")
+        self.sigma, self.kappa = float(sigma), float(kappa)
+        self.n_samples, self.max_points, self.search_seed = n_samples, max_points, search_seed
+        self.name = name
+        self._fallback = fallback
+        self._tilts = tilts
+        self._cache: tuple[ProposalContext, tuple[torch.Tensor, torch.Tensor] | None] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_cache"] = None
+        return state
+
+    def _anchors_from(self, poses: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """This proposal's anchors from the search's non-empty ``AntipodalPoses`` (None: none kept)."""
+        raise NotImplementedError
+
+    def _near_anchors(self, X: torch.Tensor, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Anchor indices (n,) drawn uniformly and positions (n, 3) from the Gaussian kernels around them."""
+        k = torch.randint(X.shape[0], (n,), generator=g)
+        return k, X[k] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+
+    def _log_position_kernels(self, x: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+        """log N_3(x_i; X_k, sigma^2 I): (c, K) for positions x (c, 3) and anchors X (K, 3)."""
+        s = self.sigma
+        d2 = ((x[:, None, :] - X[None, :, :]) ** 2).sum(-1)
+        return -d2 / (2 * s * s) - 1.5 * math.log(2 * math.pi * s * s)
+
+    def _kernel_log_prob(self, h: torch.Tensor, context: ProposalContext | None,
+                         log_rot: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> torch.Tensor:
+        """``log q(h) = log (1 / K) sum_k N_3(x; X_k, sigma^2 I) rot_k(h)``: (n,) for h (n, 7 | 4).
+
+        ``log_rot(h_chunk (c, 7 | 4), rotation anchors)`` gives the rotation kernels' log densities (c, K);
+        without anchors the fallback's density."""
+        h = self._check_h(h)
+        anchors = self.anchors(context)
+        if anchors is None:
+            return self._fallback.log_prob(h, context)
+        X, Y = anchors
+        out = [torch.logsumexp(self._log_position_kernels(c[:, :3], X) + log_rot(c, Y), dim=-1) - math.log(X.shape[0])
+               for c in h.split(512)]
+        return torch.cat(out) if out else torch.zeros(0, dtype=torch.float64)
+
+    def _cached_anchors(self, context: ProposalContext | None) -> tuple[torch.Tensor, torch.Tensor] | None:
+        from bayesgrasp.perception.antipodal import antipodal_poses
+
+        ctx = self._context(context)
+        # Keyed by the context object itself, held (as the occupancy proposals' caches).
+        if self._cache is not None and self._cache[0] is ctx:
+            return self._cache[1]
+        extra = {} if self._tilts is None else {"tilts": self._tilts}
+        poses = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=self.search_seed,
+                                n_samples=self.n_samples, max_points=self.max_points, **extra)
+        out = self._anchors_from(poses) if len(poses) else None
+        self._cache = (ctx, out)
+        return out
+
+
+class AntipodalProposal(_AntipodalAnchored):
     """Kernels around the antipodal grasps of the context's cloud, with an exact density.
 
     The antipodal search (:func:`~bayesgrasp.perception.antipodal.antipodal_poses`) runs
@@ -436,45 +511,18 @@ class AntipodalProposal(Proposal):
         name: recorded in every row it proposes.
     """
 
-    needs_context = True
-
     def __init__(self, *, sigma: float = 0.005, kappa: float = 800.0, n_samples: int = 300,
                  max_points: int = 12000, search_seed: int = 0, name: str = "antipodal") -> None:
-        for k, v in (("sigma", sigma), ("kappa", kappa)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k} must be finite and > 0, got {v!r}")
-        for k, v in (("n_samples", n_samples), ("max_points", max_points)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
-        if isinstance(search_seed, bool) or not isinstance(search_seed, int) or search_seed < 0:
-            raise ValueError(f"search_seed must be an integer >= 0, got {search_seed!r}")
-        self.sigma, self.kappa = float(sigma), float(kappa)
-        self.n_samples, self.max_points, self.search_seed = n_samples, max_points, search_seed
-        self.name = name
-        self._fallback = SurfaceNormalProposal(name=name)
-        self._cache: tuple[ProposalContext, tuple[torch.Tensor, torch.Tensor] | None] | None = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state["_cache"] = None
-        return state
+        super().__init__(sigma=sigma, kappa=kappa, n_samples=n_samples, max_points=max_points,
+                         search_seed=search_seed, name=name, fallback=SurfaceNormalProposal(name=name))
 
     def anchors(self, context: ProposalContext | None) -> tuple[torch.Tensor, torch.Tensor] | None:
         """The search's poses: positions (K, 3) and unit quat_xyzw (K, 4) float64; None when it finds none."""
-        from bayesgrasp.perception.antipodal import antipodal_poses
+        return self._cached_anchors(context)
 
-        ctx = self._context(context)
-        # Keyed by the context object itself, held (as the occupancy proposals' caches).
-        if self._cache is not None and self._cache[0] is ctx:
-            return self._cache[1]
-        poses = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=self.search_seed,
-                                n_samples=self.n_samples, max_points=self.max_points)
-        out = None
-        if len(poses):
-            q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
-            out = (torch.as_tensor(poses.position, dtype=torch.float64), q / q.norm(dim=-1, keepdim=True))
-        self._cache = (ctx, out)
-        return out
+    def _anchors_from(self, poses: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
+        return torch.as_tensor(poses.position, dtype=torch.float64), q / q.norm(dim=-1, keepdim=True)
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
         n = check_count(n)
@@ -483,8 +531,7 @@ class AntipodalProposal(Proposal):
             return self._fallback.sample(n, generator, context)
         g = torch_generator(generator)
         X, Q = anchors
-        k = torch.randint(X.shape[0], (n,), generator=g)
-        x = X[k] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        k, x = self._near_anchors(X, n, g)
         if n:
             q = PowerSpherical(Q[k], torch.full((n,), self.kappa, dtype=torch.float64)).sample((), generator=g)
             q = q / q.norm(dim=-1, keepdim=True)
@@ -494,26 +541,15 @@ class AntipodalProposal(Proposal):
         return GraspBatch(x, q, None, self.log_prob(h, context))
 
     def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
-        h = self._check_h(h)
-        anchors = self.anchors(context)
-        if anchors is None:
-            return self._fallback.log_prob(h, context)
-        X, Q = anchors
-        x, q = h[:, :3], h[:, 3:] / h[:, 3:].norm(dim=-1, keepdim=True)
         kappa = torch.tensor(self.kappa, dtype=torch.float64)
         log_c = power_spherical_log_normalizer(kappa, 4)
-        s = self.sigma
-        out = []
-        for a in range(0, h.shape[0], 512):
-            d2 = ((x[a:a + 512, None, :] - X[None, :, :]) ** 2).sum(-1)  # (c, K)
-            log_pos = -d2 / (2 * s * s) - 1.5 * math.log(2 * math.pi * s * s)
-            dot = (q[a:a + 512] @ Q.T).clamp(-1.0, 1.0)  # (c, K)
+
+        def log_rot(c: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
+            dot = ((c[:, 3:] / c[:, 3:].norm(dim=-1, keepdim=True)) @ Q.T).clamp(-1.0, 1.0)  # (c, K)
             # Both signs: (1 + dot)^kappa + (1 - dot)^kappa, halved.
-            log_rot = torch.logaddexp(kappa * torch.log1p(dot), kappa * torch.log1p(-dot)) - math.log(2.0) - log_c
-            out.append(torch.logsumexp(log_pos + log_rot, dim=-1) - math.log(X.shape[0]))
-        if not out:
-            return torch.zeros(0, dtype=torch.float64)
-        return torch.cat(out)
+            return torch.logaddexp(kappa * torch.log1p(dot), kappa * torch.log1p(-dot)) - math.log(2.0) - log_c
+
+        return self._kernel_log_prob(h, context, log_rot)
 
 
 class MixtureProposal(Proposal):
@@ -679,7 +715,7 @@ class TopDownSurfaceProposal(Proposal):
         return torch.cat(out)
 
 
-class TopDownAntipodalProposal(Proposal):
+class TopDownAntipodalProposal(_AntipodalAnchored):
     """4-DoF kernels around the antipodal heuristic's grasps straightened to top-down, with an exact density.
 
     The top-down counterpart of :class:`AntipodalProposal`.  The antipodal search
@@ -709,56 +745,34 @@ class TopDownAntipodalProposal(Proposal):
     """
 
     dof = 4
-    needs_context = True
 
     def __init__(self, *, sigma: float = 0.005, kappa: float = 100.0, max_tilt: float = math.radians(20.0),
                  n_samples: int = 300, max_points: int = 12000, search_seed: int = 0,
                  name: str = "top_down_antipodal") -> None:
-        for k, v in (("sigma", sigma), ("kappa", kappa), ("max_tilt", max_tilt)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k} must be finite and > 0, got {v!r}")
-        if max_tilt >= math.pi / 2:
-            raise ValueError(f"max_tilt must be below pi / 2, got {max_tilt!r}")
-        for k, v in (("n_samples", n_samples), ("max_points", max_points)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
-        if isinstance(search_seed, bool) or not isinstance(search_seed, int) or search_seed < 0:
-            raise ValueError(f"search_seed must be an integer >= 0, got {search_seed!r}")
-        self.sigma, self.kappa, self.max_tilt = float(sigma), float(kappa), float(max_tilt)
-        self.n_samples, self.max_points, self.search_seed = n_samples, max_points, search_seed
-        self.name = name
-        self._fallback = TopDownSurfaceProposal(name=name)
-        self._cache: tuple[ProposalContext, tuple[torch.Tensor, torch.Tensor] | None] | None = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state["_cache"] = None
-        return state
+        if isinstance(max_tilt, bool) or not (isinstance(max_tilt, (int, float)) and 0 < max_tilt < math.pi / 2):
+            raise ValueError(f"max_tilt must be in (0, pi / 2), got {max_tilt!r}")
+        super().__init__(sigma=sigma, kappa=kappa, n_samples=n_samples, max_points=max_points,
+                         search_seed=search_seed, name=name, fallback=TopDownSurfaceProposal(name=name),
+                         tilts=(0.0,))
+        self.max_tilt = float(max_tilt)
 
     def anchors(self, context: ProposalContext | None) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Top-down anchors: positions (K, 3) and angles (K,) float64; None when the search keeps none."""
-        from bayesgrasp.perception.antipodal import HandGeometry, antipodal_poses
+        return self._cached_anchors(context)
 
-        ctx = self._context(context)
-        if self._cache is not None and self._cache[0] is ctx:
-            return self._cache[1]
-        poses = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=self.search_seed,
-                                n_samples=self.n_samples, max_points=self.max_points, tilts=(0.0,))
-        out = None
-        if len(poses):
-            q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
-            R = quat_xyzw_to_matrix(q / q.norm(dim=-1, keepdim=True))
-            y, z = R[..., 1], R[..., 2]
-            keep = -z[:, 2] >= math.cos(self.max_tilt)
-            if bool(keep.any()):
-                depth = HandGeometry().finger_depth
-                tips = torch.as_tensor(poses.position, dtype=torch.float64)[keep] + depth * z[keep]
-                x = tips.clone()
-                x[:, 2] += depth  # palm straight above the fingertips' midpoint
-                angle = torch.atan2(y[keep, 0], -y[keep, 1])
-                out = (x, angle)
-        self._cache = (ctx, out)
-        return out
+    def _anchors_from(self, poses: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+        from bayesgrasp.perception.antipodal import HandGeometry
+
+        q = torch.as_tensor(poses.quat_xyzw, dtype=torch.float64)
+        R = quat_xyzw_to_matrix(q / q.norm(dim=-1, keepdim=True))
+        y, z = R[..., 1], R[..., 2]
+        keep = -z[:, 2] >= math.cos(self.max_tilt)
+        if not bool(keep.any()):
+            return None
+        depth = HandGeometry().finger_depth
+        x = torch.as_tensor(poses.position, dtype=torch.float64)[keep] + depth * z[keep]  # the fingertips' midpoint
+        x[:, 2] += depth  # the palm straight above it
+        return x, torch.atan2(y[keep, 0], -y[keep, 1])
 
     def sample(self, n: int, generator: SeedLike, context: ProposalContext | None = None) -> GraspBatch:
         n = check_count(n)
@@ -767,8 +781,7 @@ class TopDownAntipodalProposal(Proposal):
             return self._fallback.sample(n, generator, context)
         g = torch_generator(generator)
         X, A = anchors
-        k = torch.randint(X.shape[0], (n,), generator=g)
-        x = X[k] + self.sigma * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        k, x = self._near_anchors(X, n, g)
         half = torch.randint(2, (n,), generator=g).to(torch.float64) * math.pi
         if n:
             mu = torch.stack([torch.cos(A[k] + half), torch.sin(A[k] + half)], dim=-1)
@@ -780,25 +793,15 @@ class TopDownAntipodalProposal(Proposal):
         return GraspBatch(x, top_down_angle_to_quat_xyzw(angle), angle, self.log_prob(h, context))
 
     def log_prob(self, h: torch.Tensor, context: ProposalContext | None = None) -> torch.Tensor:
-        h = self._check_h(h)
-        anchors = self.anchors(context)
-        if anchors is None:
-            return self._fallback.log_prob(h, context)
-        X, A = anchors
         kappa = torch.tensor(self.kappa, dtype=torch.float64)
         log_c = power_spherical_log_normalizer(kappa, 2)
-        s = self.sigma
-        out = []
-        for a in range(0, h.shape[0], 512):
-            d2 = ((h[a:a + 512, None, :3] - X[None, :, :]) ** 2).sum(-1)  # (c, K)
-            log_pos = -d2 / (2 * s * s) - 1.5 * math.log(2 * math.pi * s * s)
-            cos = torch.cos(h[a:a + 512, 3:4] - A[None, :]).clamp(-1.0, 1.0)  # (c, K)
+
+        def log_rot(c: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
+            cos = torch.cos(c[:, 3:4] - A[None, :]).clamp(-1.0, 1.0)  # (c, K)
             # Both half turns: (1 + cos)^kappa + (1 - cos)^kappa, halved.
-            log_rot = torch.logaddexp(kappa * torch.log1p(cos), kappa * torch.log1p(-cos)) - math.log(2.0) - log_c
-            out.append(torch.logsumexp(log_pos + log_rot, dim=-1) - math.log(X.shape[0]))
-        if not out:
-            return torch.zeros(0, dtype=torch.float64)
-        return torch.cat(out)
+            return torch.logaddexp(kappa * torch.log1p(cos), kappa * torch.log1p(-cos)) - math.log(2.0) - log_c
+
+        return self._kernel_log_prob(h, context, log_rot)
 
 
 def top_down_angle(quat_xyzw: torch.Tensor) -> torch.Tensor:
