@@ -244,15 +244,16 @@ def _box_context(seed: int = 0) -> ProposalContext:
     return ProposalContext(torch.cat([p for p, _ in parts]), torch.cat([n for _, n in parts]))
 
 
-def test_antipodal_density_matches_its_sampler(mass_in_box) -> None:
-    from bayesgrasp.data.proposals import AntipodalProposal
+@pytest.mark.parametrize("name, kappa, dof", [("AntipodalProposal", 2.0, 6), ("TopDownAntipodalProposal", 3.0, 4)])
+def test_antipodal_density_matches_its_sampler(mass_in_box, name, kappa, dof) -> None:
+    from bayesgrasp.data import proposals
 
-    prop = AntipodalProposal(sigma=0.02, kappa=2.0, n_samples=60)
+    prop = getattr(proposals, name)(sigma=0.02, kappa=kappa, n_samples=60)
     ctx = _box_context()
-    assert prop.anchors(ctx) is not None
+    assert prop.anchors(ctx) is not None and prop.dof == dof
     lo = torch.tensor([0.08, 0.08, 0.06], dtype=torch.float64)
     hi = torch.tensor([0.22, 0.22, 0.20], dtype=torch.float64)
-    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=6)
+    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=dof)
     assert 0.5 < p_box < 0.999
     assert abs(est - p_box) < 4 * se, (est, p_box)
 
@@ -301,32 +302,29 @@ def test_antipodal_falls_back_to_the_surface_proposal_and_checks_its_arguments()
         prop.sample(3, 0)
 
 
-def test_top_down_antipodal_density_matches_its_sampler(mass_in_box) -> None:
-    from bayesgrasp.data.proposals import TopDownAntipodalProposal
-
-    prop = TopDownAntipodalProposal(sigma=0.02, kappa=3.0, n_samples=60)
-    ctx = _box_context()
-    assert prop.anchors(ctx) is not None
-    lo = torch.tensor([0.08, 0.08, 0.06], dtype=torch.float64)
-    hi = torch.tensor([0.22, 0.22, 0.20], dtype=torch.float64)
-    p_box, est, se = mass_in_box(prop, ctx, lo, hi, dof=4)
-    assert 0.5 < p_box < 0.999
-    assert abs(est - p_box) < 4 * se, (est, p_box)
-
-
 def test_top_down_antipodal_grasps_come_from_above_and_close_across_the_box() -> None:
     from bayesgrasp.data.proposals import TopDownAntipodalProposal
     from bayesgrasp.geometry.rotations import top_down_angle_to_quat_xyzw
+
+    from bayesgrasp.perception.antipodal import antipodal_poses
 
     prop = TopDownAntipodalProposal(n_samples=80)
     ctx = _box_context()
     X, A = prop.anchors(ctx)
     assert X.shape[0] == A.shape[0] > 10
-    # The box's sides are vertical: every anchor closes horizontally across x (4 cm) or y (6 cm),
-    # its palm above the box top (z = 0.12) less the 5 cm fingers.
-    closing = torch.stack([torch.sin(A), -torch.cos(A)], dim=-1)
-    assert float(torch.maximum(closing[:, 0].abs(), closing[:, 1].abs()).min()) > 0.97
-    assert float(X[:, 2].min()) > 0.12 - 0.05 - 0.01
+    # Each anchor's hand closes along its search pose's closing axis laid flat (the box's sides are vertical, so
+    # the search's poses are within a few degrees of top-down and all kept): the frame R = Rz(a) Rx(pi) of the
+    # angle has that axis as its y; its palm is 5 cm straight above the search pose's fingertip midpoint.
+    ref = antipodal_poses(ctx.points.numpy(), ctx.normals.numpy(), rng=0, n_samples=80, tilts=(0.0,))
+    assert len(ref) == X.shape[0]
+    R_ref = quat_xyzw_to_matrix(torch.as_tensor(ref.quat_xyzw))
+    flat = torch.nn.functional.pad(R_ref[..., :2, 1], (0, 1))
+    flat = flat / flat.norm(dim=-1, keepdim=True)
+    y_anchor = quat_xyzw_to_matrix(top_down_angle_to_quat_xyzw(A))[..., :, 1]
+    assert float((flat * y_anchor).sum(-1).abs().min()) > 1 - 1e-9
+    tips = torch.as_tensor(ref.position) + 0.05 * R_ref[..., :, 2]
+    torch.testing.assert_close(X, tips + torch.tensor([0.0, 0.0, 0.05], dtype=torch.float64), atol=1e-9, rtol=0)
+    assert float(X[:, 2].min()) > 0.12 - 0.05 - 0.01  # above the box top (z = 0.12) less the fingers
     b = prop.sample(2000, 4, ctx)
     assert prop.dof == 4 and b.angle is not None and b.h.shape == (2000, 4)
     torch.testing.assert_close(b.quat_xyzw, top_down_angle_to_quat_xyzw(b.angle))

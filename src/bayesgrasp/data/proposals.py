@@ -437,9 +437,9 @@ class _AntipodalAnchored(Proposal):
         state["_cache"] = None
         return state
 
+    @abstractmethod
     def _anchors_from(self, poses: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
         """This proposal's anchors from the search's non-empty ``AntipodalPoses`` (None: none kept)."""
-        raise NotImplementedError
 
     def _near_anchors(self, X: torch.Tensor, n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Anchor indices (n,) drawn uniformly and positions (n, 3) from the Gaussian kernels around them."""
